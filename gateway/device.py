@@ -1,7 +1,7 @@
 """The device seam: a ``HapticDevice`` protocol with the MuJoCo stand-in and the UDP bridge behind it.
 
 Each 1 ms cycle the gateway does ``reading = device.read()``, ``device.apply_force(total)``,
-``device.step()``. ``step`` advances the simulator by 1 ms; on a real device it sends the frame
+``device.step()``; on a fault and at shutdown ``device.zero_force()``. ``step`` advances the simulator by 1 ms; on a real device it sends the frame
 (the device's own clock advances by itself).
 """
 
@@ -43,6 +43,10 @@ class HapticDevice(Protocol):
 
     def step(self) -> None:
         """Advance one cycle (simulator: 1 ms of physics; real device: send the frame)."""
+
+    def zero_force(self) -> None:
+        """Command zero force now and make it take effect at once (a real device: send the
+        zero frame immediately). Called on every fault and at shutdown; never raises."""
 
 
 class SimDevice:
@@ -88,6 +92,9 @@ class SimDevice:
 
     def apply_force(self, force_n) -> None:
         self.device.apply_force(force_n)
+
+    def zero_force(self) -> None:
+        self.device.apply_force((0.0, 0.0, 0.0))
 
     def step(self) -> None:
         try:

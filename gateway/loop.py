@@ -13,20 +13,23 @@ from __future__ import annotations
 
 import math
 import queue
+import threading
 import time
 from dataclasses import asdict, is_dataclass
 from typing import Any, Callable
 
 from gateway.errors import DeviceFault, TrialError
 from gateway.safety import Safety
-from gateway.trials import COLUMNS, TrialBook, TrialParams
-from wire.messages import FaultEvent, ForceCommand, SessionEvent, StateFlags, encode_state
+from gateway.trials import TrialBook, TrialParams
+from wire.flags import StateFlags
+from wire.messages import FaultEvent, ForceCommand, SessionEvent, encode_state
 
 _TRIAL = int(StateFlags.TRIAL_ACTIVE)
 _ASSIST = int(StateFlags.ASSIST_ENABLED)
 _LATE = int(StateFlags.LATE_CYCLE)
 _FAULT = int(StateFlags.DEVICE_FAULT)
 _REPRO = int(StateFlags.REPRODUCTION)
+_REFUSED = int(StateFlags.COMMAND_REFUSED)
 _CLIP_OR_RATE = int(StateFlags.FORCE_CLIPPED | StateFlags.RATE_LIMITED)
 _WATCHED = (
     ("watchdog", int(StateFlags.WATCHDOG_TRIPPED)),
@@ -115,37 +118,67 @@ class CycleStats:
 
 
 class CommandSlot:
-    """Latest-wins mailbox for ForceCommands (one writer thread, one reader)."""
+    """Latest-wins mailbox for ForceCommands: the zenoh callback offers, the loop takes.
 
-    __slots__ = ("latest", "generation", "taken", "received", "superseded", "out_of_order")
+    One sender is *active* at a time (``ForceCommand.sender``, random per assist instance):
+    its commands pass in ``seq`` order; another sender's newest command waits in ``candidate``
+    and is adopted only when the loop says the active sender's command has expired — so two
+    publishers can never interleave, and a restarted assist takes over within one hold time.
+    """
+
+    __slots__ = ("latest", "candidate", "active_sender", "generation", "taken", "received",
+                 "superseded", "out_of_order", "foreign", "_lock")  # fmt: skip
 
     def __init__(self) -> None:
         self.latest: ForceCommand | None = None
+        self.candidate: ForceCommand | None = None
+        self.active_sender: int | None = None
         self.generation = 0
         self.taken = 0
         self.received = 0
         self.superseded = 0
         self.out_of_order = 0
+        self.foreign = 0
+        self._lock = threading.Lock()
 
     def offer(self, cmd: ForceCommand) -> None:
-        """Store ``cmd`` unless it is older than the one held (a restarted sender is accepted)."""
-        held = self.latest
-        if held is not None and cmd.seq <= held.seq and held.seq - cmd.seq < 1000:
-            self.out_of_order += 1
-            return
-        if self.generation != self.taken:
-            self.superseded += 1
-        self.received += 1
-        self.latest = cmd
-        self.generation += 1
+        """Store ``cmd`` (zenoh thread): newest of the active sender, or a candidate."""
+        with self._lock:
+            if self.active_sender is None:
+                self.active_sender = cmd.sender
+            if cmd.sender != self.active_sender:
+                self.foreign += 1
+                self.candidate = cmd
+                return
+            held = self.latest
+            if held is not None and cmd.seq <= held.seq:
+                self.out_of_order += 1
+                return
+            if self.generation != self.taken:
+                self.superseded += 1
+            self.received += 1
+            self.latest = cmd
+            self.generation += 1
 
-    def take(self) -> ForceCommand | None:
-        """The newest command not yet taken, or None."""
-        gen = self.generation
-        if gen == self.taken:
-            return None
-        self.taken = gen
-        return self.latest
+    def take(self, active_expired: bool = False) -> ForceCommand | None:
+        """The newest command not yet taken, or None (loop thread). With ``active_expired``
+        and no new command of the active sender, a waiting candidate's sender takes over."""
+        with self._lock:
+            if self.generation != self.taken:
+                self.taken = self.generation
+                return self.latest
+            cand = self.candidate
+            if not active_expired or cand is None:
+                return None
+            self.active_sender, self.latest, self.candidate = cand.sender, cand, None
+            self.received += 1
+            self.generation += 1
+            self.taken = self.generation
+            return cand
+
+
+#: Why the loop refused a command (``GatewayCore.refused`` counts them by reason).
+REFUSALS = ("wrong_device", "no_trial", "wrong_trial", "wrong_task", "non_finite")
 
 
 class GatewayCore:
@@ -153,73 +186,106 @@ class GatewayCore:
 
     ``publish_state(bytes)`` is called every cycle (must not block); ``emit(message)`` gets
     SessionEvents and FaultEvents (the service publishes them from another thread);
-    ``wall_ns()`` stamps messages. ``device`` follows ``gateway.device.HapticDevice``; ``task``
-    is a ``simulator.tasks.Task`` (``render``, ``evaluate``, ``time_limit_s``) or None.
+    ``wall_ns()`` stamps messages; ``clock()`` is the gateway's own monotonic clock (s), the
+    one every safety time is measured on. ``device`` follows ``gateway.device.HapticDevice``;
+    ``task`` is a ``simulator.tasks.Task`` (``render``, ``evaluate``, ``time_limit_s``) or None.
+    A device whose clock does not advance for ``device_stall_s`` of our clock is a fault.
     """
 
     def __init__(self, device, task, safety: Safety, publish_state: Callable[[bytes], Any],
                  emit: Callable[[Any], Any], *, device_id: str = "hd2-1", rate_hz: float = 1000.0,
                  make_task: Callable[[str], Any] | None = None, wall_ns: Callable[[], int] = time.time_ns,
-                 keep_trials: int = 4, success_check_every: int = 100) -> None:  # fmt: skip
+                 clock: Callable[[], float] = time.perf_counter, keep_trials: int = 4,
+                 success_check_every: int = 100, device_stall_s: float = 0.020) -> None:  # fmt: skip
         self.device, self.task, self.safety = device, task, safety
         self.publish_state, self.emit, self.wall_ns = publish_state, emit, wall_ns
+        self.clock = clock
         self.device_id, self.rate_hz = device_id, rate_hz
         self.make_task = make_task
         self.slot = CommandSlot()
         self.trials = TrialBook(keep_trials)
         self.requests: queue.SimpleQueue = queue.SimpleQueue()
         self.success_check_every = success_check_every
+        self.device_stall_s = device_stall_s
         self.seq = 0
         self.states_published = 0
         self.device_faults = 0
         self.faults = 0
+        self.refused = {reason: 0 for reason in REFUSALS}
+        self.request_errors = 0
         self._fault_seq = 0
         self._event_seq = 0
         self._time_offset_s = 0.0  # device time restarts at each sim reset; ours never goes back
         self._last_time_s = 0.0
+        self._last_device_t: float | None = None  # the device's own time at its last advance
+        self._device_advanced_s = 0.0  # our clock when the device's time last advanced
+        self._faulted = False
         self._prev_flags = 0
         self._last_report: dict[str, float] = {}
-        self._late = False
         self._zero = [0.0, 0.0, 0.0]
 
     # -- requests from other threads (applied at the start of a cycle) ---------------------
     def submit(self, op: str, params: dict) -> "queue.SimpleQueue":
-        """Queue a control op for the loop; the reply (dict or exception) arrives on the queue."""
+        """Queue a control op for the loop; the reply (dict or exception) arrives on the queue.
+
+        An e-stop is requested here, on the caller's thread, before it is queued: the loop
+        latches it before it applies anything else, even a request queued earlier."""
+        if op == "estop":
+            reason = params.get("reason", "") if isinstance(params, dict) else ""
+            self.safety.request_estop(reason if isinstance(reason, str) and reason else "estop requested")
         answer: queue.SimpleQueue = queue.SimpleQueue()
         self.requests.put((op, params, answer))
         return answer
 
-    def _drain_requests(self, now_s: float) -> None:
+    def _drain_requests(self) -> None:
+        self._latch_estop()
         while True:
             try:
                 op, params, answer = self.requests.get_nowait()
             except queue.Empty:
                 return
             try:
-                answer.put(self._apply(op, params, now_s))
-            except (TrialError, ValueError, KeyError) as exc:
-                answer.put(exc)
+                answer.put(self._apply(op, params))
+            except Exception as exc:  # noqa: BLE001 - a request must never stop the loop
+                self.request_errors += 1
+                answer.put(exc if isinstance(exc, TrialError) else TrialError(f"{op}: {type(exc).__name__}: {exc}"))
 
-    def _apply(self, op: str, params: dict, now_s: float) -> dict:
+    def _latch_estop(self) -> None:
+        if self.safety.latch_requested() or (self.safety.estop_latched and self.trials.current):
+            self._end_trial("estop")
+
+    def _apply(self, op: str, params: dict) -> dict:
+        if not isinstance(params, dict):
+            raise TrialError(f"{op}: params must be a map, got {type(params).__name__}")
         if op == "start_trial":
-            return self._start_trial(TrialParams.from_request(params), now_s)
-        if op == "stop_trial":
-            log = self._end_trial("stopped", now_s)
-            return {"trial_id": log.trial_id if log else 0, "stopped": log is not None}
+            return self._start_trial(TrialParams.from_request(params))
         if op == "estop":
-            self.safety.request_estop(str(params.get("reason", "estop requested")))
-            self._end_trial("estop", now_s)
+            # Latched already (see submit); a malformed request still stops the robot, and its
+            # caller is told what was wrong with it.
+            bad = _unknown_params(params, ("reason",))
+            reason = params.get("reason", "")
+            if bad or not isinstance(reason, str) or len(reason) > 256:
+                raise TrialError(f"estop latched, but the request was malformed: "
+                                 f"reason must be a str of <= 256 chars; unknown {bad}")  # fmt: skip
             return {"estop_latched": True}
+        _reject_params(op, params)
+        if op == "stop_trial":
+            log = self._end_trial("stopped")
+            return {"trial_id": log.trial_id if log else 0, "stopped": log is not None}
         if op == "rearm":
+            if self.trials.current is not None:
+                raise TrialError("rearm refused: a trial is running")
             return {"rearmed": self.safety.rearm(), "estop_latched": self.safety.estop_latched}
         raise TrialError(f"unknown op {op!r}")
 
     # -- trials ---------------------------------------------------------------------------
-    def _start_trial(self, params: TrialParams, now_s: float) -> dict:
+    def _start_trial(self, params: TrialParams) -> dict:
         if self.trials.current is not None:
             raise TrialError(f"trial {self.trials.current.trial_id} is running; stop it first")
-        if self.safety.estop_latched:
+        if self.safety.estop_pending:
             raise TrialError("e-stop latched; rearm first")
+        if self._faulted:
+            raise TrialError("device fault; wait until the device answers again")
         task = self.make_task(params.task) if self.make_task else self.task
         reset = getattr(self.device, "reset", None)
         if reset is not None:
@@ -227,6 +293,7 @@ class GatewayCore:
                   params.seed)  # fmt: skip
             task = getattr(self.device, "task", task)
             self._time_offset_s = self._last_time_s + 1.0 / self.rate_hz
+            self._last_device_t = None
         self.task = task
         self.safety.clear_command()
         limit = getattr(task, "time_limit_s", 0.0) or 60.0
@@ -236,7 +303,7 @@ class GatewayCore:
         self._event("trial_started", log)
         return {"trial_id": log.trial_id, "duration_s": duration, "task": params.task}
 
-    def _end_trial(self, reason: str, now_s: float):
+    def _end_trial(self, reason: str):
         log = self.trials.current
         if log is None:
             return None
@@ -274,42 +341,55 @@ class GatewayCore:
                              now_s, active))  # fmt: skip
 
     # -- the cycle ------------------------------------------------------------------------
-    def _read(self):
-        """The device's reading and our (never decreasing) time for it; None on a DeviceFault."""
+    def _read(self, now_s: float):
+        """The device's reading and our (never decreasing) device time for it; None on a fault
+        (a DeviceFault, or a device clock that stopped advancing or went back)."""
         try:
             r = self.device.read()
+            t = float(r.time_s)
+            last = self._last_device_t
+            if last is None or t > last:
+                self._last_device_t, self._device_advanced_s = t, now_s
+            elif t < last or not math.isfinite(t):
+                raise DeviceFault(f"device clock went back from {last} s to {t} s")
+            elif now_s - self._device_advanced_s > self.device_stall_s:
+                raise DeviceFault(f"device clock frozen at {t} s for "
+                                  f"{(now_s - self._device_advanced_s) * 1e3:.0f} ms")  # fmt: skip
         except DeviceFault as exc:
-            self._device_fault(exc)
+            self._device_fault(exc, now_s)
             return None, 0.0
-        now_s = self._time_offset_s + r.time_s
-        self._last_time_s = now_s
-        return r, now_s
+        if self._faulted:
+            self._faulted = False
+            self._fault("device", "device answering again", False, now_s)
+        dev_s = self._time_offset_s + t
+        self._last_time_s = dev_s
+        return r, dev_s
 
-    def cycle(self, late: bool = False) -> None:
-        """One 1 kHz cycle. Never raises on bad commands; a DeviceFault zeroes the force."""
-        r, now_s = self._read()
+    def cycle(self, now_s: float | None = None, late: bool = False) -> None:
+        """One 1 kHz cycle at gateway time ``now_s`` (default: ``clock()``). Never raises on bad
+        commands or requests; a device fault zeroes the force (and sends the zero)."""
+        if now_s is None:
+            now_s = self.clock()
+        # Requests first: an e-stop latches before anything else, and a start_trial's device
+        # reset is read below, so the trial's first sample and force are after the reset.
+        if not self.requests.empty() or self.safety.estop_pending:
+            self._drain_requests()
+        r, dev_s = self._read(now_s)
         if r is None:
             return
-        if not self.requests.empty():
-            self._drain_requests(now_s)
-            # A start_trial resets the device: this cycle must use the state after the reset,
-            # or the trial's first sample (and the force rendered from it) would be stale.
-            r, now_s = self._read()
-            if r is None:
-                return
         pos, vel = r.position_m, r.velocity_m_s
         log = self.trials.current
         trial_id, trial_t, flags = 0, 0.0, 0
         assist_on = False
         if log is not None:
-            trial_id, trial_t = log.trial_id, now_s - log.started_device_s
+            trial_id, trial_t = log.trial_id, dev_s - log.started_device_s
             assist_on = log.params.assist
             flags = _TRIAL | (_ASSIST if assist_on else 0)
             flags |= _REPRO if log.params.phase == "reproduction" else 0
         task_f = self.task.render(pos, vel, trial_t) if self.task is not None else self._zero
-        cmd = self.slot.take()
+        cmd = self.slot.take(self.safety.command_expired(now_s))
         if cmd is not None:
-            self.safety.set_command(cmd.force_n, cmd.state_seq, cmd.stamp_ns, now_s)
+            flags |= self._accept(cmd, log, now_s)
         self.seq += 1
         out = self.safety.step(now_s, self.seq, task_f, vel, assist_on)
         flags |= out.flags | (_LATE if late else 0)
@@ -317,24 +397,42 @@ class GatewayCore:
             self.device.apply_force(out.applied_force_n)
             self.device.step()
         except DeviceFault as exc:
-            self._device_fault(exc)
+            self._device_fault(exc, now_s)
             flags |= _FAULT
         pos_l, vel_l = pos.tolist(), vel.tolist()
         acc_l, f_l = r.acceleration_m_s2.tolist(), r.force_n.tolist()
         applied, assist = out.applied_force_n, out.assist_force_n
         self.publish_state(encode_state(
-            self.seq, self.wall_ns(), now_s, trial_id, trial_t, pos_l, vel_l, acc_l, f_l,
+            self.seq, self.wall_ns(), dev_s, trial_id, trial_t, pos_l, vel_l, acc_l, f_l,
             applied, assist, flags,
         ))  # fmt: skip
         self.states_published += 1
         changed = (flags ^ self._prev_flags) & 0b1111
         if changed:
-            self._report_changes(flags, changed, now_s)
+            self._report_changes(flags, changed, dev_s)
         self._prev_flags = flags
         if log is not None:
-            log.append((self.seq, now_s, trial_t, *pos_l, *vel_l, *acc_l, *f_l, *applied, *assist,
+            log.append((self.seq, dev_s, trial_t, *pos_l, *vel_l, *acc_l, *f_l, *applied, *assist,
                         flags))  # fmt: skip
-            self._check_end(log, trial_t, now_s)
+            self._check_end(log, trial_t)
+
+    def _accept(self, cmd: ForceCommand, log, now_s: float) -> int:
+        """Hand ``cmd`` to safety if it is meant for this device's running trial; else count
+        the refusal and return the COMMAND_REFUSED flag."""
+        if cmd.device_id != self.device_id:
+            reason = "wrong_device"
+        elif log is None:
+            reason = "no_trial"
+        elif cmd.trial_id != log.trial_id:
+            reason = "wrong_trial"
+        elif cmd.task != log.params.task:
+            reason = "wrong_task"
+        elif self.safety.set_command(cmd.force_n, cmd.state_seq, cmd.hold_s, now_s):
+            return 0
+        else:
+            reason = "non_finite"
+        self.refused[reason] += 1
+        return _REFUSED
 
     def _report_changes(self, flags: int, changed: int, now_s: float) -> None:
         # watchdog and e-stop: both edges. Limits can toggle every cycle: rising edges only,
@@ -350,31 +448,41 @@ class GatewayCore:
             detail = self.safety.estop_reason if reason == "estop" else ""
             self._fault(reason, detail, active, now_s)
 
-    def _check_end(self, log, trial_t: float, now_s: float) -> None:
+    def _check_end(self, log, trial_t: float) -> None:
         if trial_t >= log.metrics.get("duration_s", math.inf):
-            self._end_trial("timeout", now_s)
+            self._end_trial("timeout")
         elif (log.params.end_on_success and log.n_rows % self.success_check_every == 0
               and self._evaluate(log).get("completed")):  # fmt: skip
-            self._end_trial("success", now_s)
+            self._end_trial("success")
 
-    def _device_fault(self, exc: Exception) -> None:
+    def _device_fault(self, exc: Exception, now_s: float) -> None:
+        """Zero force, sent now; one fault event per episode; end the trial; reset a simulator."""
+        self.zero_force()
+        self.safety.clear_command()
+        if self._faulted:
+            return
+        self._faulted = True
         self.device_faults += 1
-        try:
-            self.device.apply_force(self._zero)
-        except DeviceFault:
-            pass
         self._fault("device", str(exc), True, self._last_time_s)
-        self._end_trial("device_fault", self._last_time_s)
+        self._end_trial("device_fault")
+        self._last_device_t = None
         reset = getattr(self.device, "reset", None)
         if reset is not None and self.task is not None:
-            reset(getattr(self.task, "name", "door"), None)
+            try:
+                reset(getattr(self.task, "name", "door"), None)
+            except DeviceFault:
+                pass
 
     def zero_force(self) -> None:
-        """Command zero force now (shutdown)."""
+        """Command zero force and send it now (faults, shutdown, a dying loop). Never raises."""
+        zero = getattr(self.device, "zero_force", None)
         try:
-            self.device.apply_force(self._zero)
-            self.device.step()
-        except DeviceFault:
+            if zero is not None:
+                zero()
+            else:
+                self.device.apply_force(self._zero)
+                self.device.step()
+        except Exception:  # noqa: BLE001 - the last resort must not raise: nothing else would run
             pass
 
     def counters(self) -> dict[str, int]:
@@ -387,6 +495,22 @@ class GatewayCore:
             "watchdog_trips": s.watchdog_trips, "force_clip_cycles": s.clip_cycles,
             "rate_limit_cycles": s.rate_cycles, "faults": self.faults,
         }  # fmt: skip
+
+    def refusals(self) -> dict[str, int]:
+        """Commands and requests refused by the loop, by reason (non-zero only)."""
+        counts = dict(self.refused, foreign_sender=self.slot.foreign,
+                      invalid_request=self.request_errors)  # fmt: skip
+        return {k: v for k, v in counts.items() if v}
+
+
+def _unknown_params(params: dict, known: tuple[str, ...]) -> list[str]:
+    return sorted(str(k) for k in params if k not in known)
+
+
+def _reject_params(op: str, params: dict) -> None:
+    """Ops without parameters refuse any (a typo must not pass silently)."""
+    if params:
+        raise TrialError(f"{op} takes no parameters; got {_unknown_params(params, ())}")
 
 
 def _plain(value: Any) -> Any:
@@ -413,4 +537,18 @@ def run_loop(core: GatewayCore, schedule: DeadlineSchedule, stats: CycleStats,
         start = clock()
         lateness = schedule.begin(start)
         stats.record(start, lateness)
-        core.cycle(late=lateness > schedule.late_tolerance_s)
+        core.cycle(start, late=lateness > schedule.late_tolerance_s)
+
+
+def run_guarded(core: GatewayCore, schedule: DeadlineSchedule, stats: CycleStats,
+                should_stop: Callable[[], bool], clock: Callable[[], float] = time.perf_counter,
+                sleep: Callable[[float], Any] = time.sleep) -> None:  # fmt: skip
+    """:func:`run_loop`, and whatever ends it — a stop, or an exception that would otherwise
+    leave the device holding its last force — the force is zeroed and sent; an exception then
+    propagates, so the process exits non-zero and its supervisor restarts it."""
+    try:
+        run_loop(core, schedule, stats, should_stop, clock, sleep)
+    except BaseException:
+        core.zero_force()
+        raise
+    core.zero_force()

@@ -10,12 +10,15 @@ SIGINT/SIGTERM stop the loop; the force is zeroed before the session closes.
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 
 from rehab.lifecycle import stop_event
 from wire.errors import InvalidIdError, InvalidSettingsError
 from wire.keys import Keys, validate_id
 from wire.network import NetworkSettings, add_network_arguments
+
+log = logging.getLogger("rehab.gateway")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,9 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default="door", help="task rendered when idle (door, cake)")
     parser.add_argument("--rate-hz", type=float, default=1000.0)
     parser.add_argument("--status-period-s", type=float, default=0.5)
-    parser.add_argument("--max-force-n", type=float, default=20.0, help="per-axis total force limit")
-    parser.add_argument("--max-assist-n", type=float, default=15.0, help="per-axis assist limit")
-    parser.add_argument("--max-rate-n-per-s", type=float, default=3000.0)
+    parser.add_argument("--max-force-n", type=float, default=20.0,
+                        help="total force limit, per axis and on the vector's norm")
+    parser.add_argument("--max-assist-n", type=float, default=15.0, help="assist limit (norm)")
+    parser.add_argument("--max-rate-n-per-s", type=float, default=3000.0,
+                        help="assist rate-of-change limit (norm)")
     parser.add_argument("--command-timeout-s", type=float, default=0.008)
     parser.add_argument("--ramp-time-s", type=float, default=0.008)
     parser.add_argument("--keep-trials", type=int, default=4)
@@ -68,8 +73,9 @@ def build_core_factory(args: argparse.Namespace, extra_stop: list):
         device_max = [args.max_force_n] * 3
     limits = SafetyLimits(
         max_force_n=tuple(min(args.max_force_n, m) for m in device_max),
-        max_assist_n=(args.max_assist_n,) * 3,
-        max_rate_n_per_s=(args.max_rate_n_per_s,) * 3,
+        max_force_norm_n=args.max_force_n,
+        max_assist_n=args.max_assist_n,
+        max_rate_n_per_s=args.max_rate_n_per_s,
         command_timeout_s=args.command_timeout_s,
         ramp_time_s=args.ramp_time_s,
     )
@@ -105,6 +111,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"gateway {keys.device_id} running ({args.device}) on {keys.state}", flush=True)
         try:
             service.run(stop)
+        except Exception:  # noqa: BLE001 - the loop died: force is zero; exit so a supervisor restarts us
+            log.critical("gateway %s: the device loop died; force zeroed, exiting", keys.device_id,
+                         exc_info=True)  # fmt: skip
+            return 1
         finally:
             service.close()
             for cleanup in cleanups:

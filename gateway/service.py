@@ -25,7 +25,7 @@ from dataclasses import fields
 import zenoh
 
 from gateway.errors import TrialError
-from gateway.loop import CycleStats, DeadlineSchedule, GatewayCore, run_loop
+from gateway.loop import CycleStats, DeadlineSchedule, GatewayCore, run_guarded
 from wire import qos
 from wire.keys import Keys, trial_id_from_key
 from wire.messages import DecodeCounters, DeviceStatus, ForceCommand, encode
@@ -145,7 +145,8 @@ class GatewayService:
             commands_invalid=self.counters["command"].total_rejected,
             estop_latched=core.safety.estop_latched,
             trial_id=current.trial_id if current else 0, flags=core._prev_flags,
-            rejections={k: c.snapshot() for k, c in self.counters.items()},
+            rejections={**{k: c.snapshot() for k, c in self.counters.items()},
+                        "loop": core.refusals()},
             extra={"device_faults": core.device_faults, "device_kind": _DEVICE_KINDS.get(
                 type(core.device).__name__, type(core.device).__name__)},
             **figures, **core.counters(),
@@ -153,12 +154,10 @@ class GatewayService:
 
     # -- running --------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
-        """Run the 1 kHz loop on this thread until ``stop`` is set; then zero the force."""
-        self.schedule = DeadlineSchedule(1.0 / self.rate_hz, time.perf_counter())
-        try:
-            run_loop(self.core, self.schedule, self.stats, stop.is_set)
-        finally:
-            self.core.zero_force()
+        """Run the 1 kHz loop on this thread until ``stop`` is set; the force is zeroed when it
+        ends, and an exception from the loop propagates (the caller exits non-zero)."""
+        self.schedule = DeadlineSchedule(1.0 / self.rate_hz, self.core.clock())
+        run_guarded(self.core, self.schedule, self.stats, stop.is_set, clock=self.core.clock)
 
     def close(self) -> None:
         """Undeclare everything (after ``run`` returned)."""

@@ -65,27 +65,35 @@ class TrialParams:
         return cls(**values)
 
     def __post_init__(self) -> None:
+        # Every field is checked for its type as well as its range: a request arrives from the
+        # network, and a str where a number belongs must be an answered error, never a
+        # TypeError in the device loop.
         try:
             validate_id(self.task, "task")
             if self.person is not None:
                 validate_id(self.person, "person")
         except ValueError as exc:
             raise TrialError(str(exc)) from None
-        if self.phase not in SessionEvent.PHASES:
+        if not isinstance(self.phase, str) or self.phase not in SessionEvent.PHASES:
             raise TrialError(f"phase {self.phase!r} must be one of {SessionEvent.PHASES}")
-        if self.duration_s is not None and not (0 < self.duration_s <= 600):
-            raise TrialError(f"duration_s={self.duration_s!r} must be in (0, 600]")
-        if self.impairment is not None and not 0.0 <= self.impairment <= 1.0:
-            raise TrialError(f"impairment={self.impairment!r} must be in [0, 1]")
-        if not (isinstance(self.fatigue_rate_per_s, (int, float))
-                and math.isfinite(self.fatigue_rate_per_s) and self.fatigue_rate_per_s >= 0):
-            raise TrialError(f"fatigue={self.fatigue_rate_per_s!r} must be finite and >= 0")
-        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int)):
-            raise TrialError(f"seed={self.seed!r} must be an int")
-        if self.controller not in CONTROLLERS:
+        if self.duration_s is not None and not (_number(self.duration_s)
+                                                and 0 < self.duration_s <= 600):  # fmt: skip
+            raise TrialError(f"duration_s={self.duration_s!r} must be a number in (0, 600]")
+        if self.impairment is not None and not (_number(self.impairment)
+                                                and 0.0 <= self.impairment <= 1.0):  # fmt: skip
+            raise TrialError(f"impairment={self.impairment!r} must be a number in [0, 1]")
+        if not (_number(self.fatigue_rate_per_s) and self.fatigue_rate_per_s >= 0):
+            raise TrialError(f"fatigue={self.fatigue_rate_per_s!r} must be a finite number >= 0")
+        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int)
+                                      or not 0 <= self.seed < 2**63):  # fmt: skip
+            raise TrialError(f"seed={self.seed!r} must be an int in [0, 2**63)")
+        if not isinstance(self.session_id, str) or len(self.session_id) > 128:
+            raise TrialError(f"session_id={self.session_id!r} must be a str of <= 128 chars")
+        if not isinstance(self.controller, str) or self.controller not in CONTROLLERS:
             raise TrialError(f"controller={self.controller!r} must be one of {CONTROLLERS}")
         if not isinstance(self.assist, bool) or not isinstance(self.end_on_success, bool):
-            raise TrialError("assist and end_on_success must be booleans")
+            raise TrialError(f"assist={self.assist!r} and end_on_success={self.end_on_success!r} "
+                             "must be booleans")  # fmt: skip
 
     def as_dict(self) -> dict:
         """Plain-value copy for SessionEvent.params."""
@@ -135,6 +143,12 @@ class TrialLog:
             data=self.view().tobytes(), complete=self.complete, dropped_rows=self.dropped_rows,
             metrics=dict(self.metrics),
         )  # fmt: skip
+
+
+def _number(value) -> bool:
+    """A finite int or float, not a bool."""
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value))  # fmt: skip
 
 
 class TrialBook:

@@ -45,8 +45,25 @@ from wire.messages import (
     encode_command,
     encode_state,
 )
-from wire.network import NetworkSettings, add_network_arguments, validate_endpoint
-from wire.rpc import PeerUnavailable, RemoteError, RpcError, call, serve_control
+
+# The network layer and request/reply load zenoh: imported on first use only, so a pure core
+# that needs two flag enums or a codec (gateway.safety, assist.controller) never loads zenoh.
+_LAZY = {
+    "NetworkSettings": "wire.network", "add_network_arguments": "wire.network",
+    "validate_endpoint": "wire.network", "PeerUnavailable": "wire.rpc", "RemoteError": "wire.rpc",
+    "RpcError": "wire.rpc", "call": "wire.rpc", "serve_control": "wire.rpc",
+}  # fmt: skip
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'wire' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
 
 __all__ = [
     "DECODE_REASONS", "DecodeError", "InvalidIdError", "InvalidSettingsError", "InvalidValue",

@@ -11,8 +11,8 @@ Two encodings:
       HapticState  = [1, "state", seq, stamp_ns, device_time_s, trial_id, trial_time_s,
                       position_m[3], velocity_m_s[3], acceleration_m_s2[3], force_n[3],
                       applied_force_n[3], assist_force_n[3], flags]             (14 items)
-      ForceCommand = [1, "command", seq, stamp_ns, state_seq, force_n[3], flags,
-                      model_version]                                            (8 items)
+      ForceCommand = [1, "command", seq, stamp_ns, sender, device_id, trial_id, task,
+                      state_seq, force_n[3], flags, model_version, hold_s]      (13 items)
 
   (ZENOH_NOTES: a list costs ~0.7/0.35 µs to pack/unpack against ~1.0/1.7 µs for a dict; a
   struct frame would be ~0.35/0.22 µs but its validation could not reject a bool or a str in
@@ -31,11 +31,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from enum import IntFlag
 from typing import Any, Callable, ClassVar, TypeVar
 
 import msgpack
 
+from wire.flags import CommandFlags, StateFlags
 from wire.errors import (
     DecodeError,
     InvalidValue,
@@ -55,37 +55,6 @@ _JSON_DEPTH = 6
 
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
-
-
-class StateFlags(IntFlag):
-    """Bits of ``HapticState.flags``: what the device-side safety and session are doing."""
-
-    NONE = 0
-    WATCHDOG_TRIPPED = 1 << 0  # assist commands stopped or went stale: assist ramped to zero
-    ESTOP_LATCHED = 1 << 1  # e-stop latched: robot force is safe damping only until re-armed
-    FORCE_CLIPPED = 1 << 2  # a per-axis force limit acted this cycle
-    RATE_LIMITED = 1 << 3  # the force-rate limit acted this cycle
-    TRIAL_ACTIVE = 1 << 4  # a trial is running (trial_id > 0)
-    ASSIST_ENABLED = 1 << 5  # network assist is added to the task force in this trial
-    COMMAND_STALE = 1 << 6  # the latest command is too old (by state_seq or stamp)
-    NO_COMMAND = 1 << 7  # no command received since the trial (or the gateway) started
-    LATE_CYCLE = 1 << 8  # this cycle started later than its deadline + tolerance
-    DEVICE_FAULT = 1 << 9  # the device reported a fault or stopped answering
-    REPRODUCTION = 1 << 10  # trial phase is 'reproduction' (clear: 'demonstration')
-
-
-class CommandFlags(IntFlag):
-    """Bits of ``ForceCommand.flags``: why the assist commands what it commands."""
-
-    NONE = 0
-    NO_MODEL = 1 << 0  # no valid model: zero assistance
-    NO_SESSION = 1 << 1  # no trial running: zero assistance
-    BAD_INPUT = 1 << 2  # the state it answers was invalid: zero assistance
-    SATURATED = 1 << 3  # the assist force was saturated to the force limit
-    MODEL_EXTRAPOLATING = 1 << 4  # (h, t) far from every component of the model
-    GAIN_CLAMPED = 1 << 5  # an adaptive gain hit its bound
-    MODEL_SWAPPED = 1 << 6  # a new model version took effect at this cycle
-    ASSIST_DISABLED = 1 << 7  # the session says no assistance (demonstration / control trial)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -246,10 +215,14 @@ def encode_state(
 
 @dataclass(frozen=True)
 class ForceCommand:
-    """An assist force for one device, answering the state numbered ``state_seq``.
+    """An assist force for one device's running trial, answering the state numbered ``state_seq``.
 
     ``force_n`` (3,) N is the assist to add on top of the task impedance (before device-side
-    safety). ``model_version`` is the version of the model that produced it (0 = none).
+    safety). The command names whom it is for (``device_id``, ``trial_id``, ``task``) so a
+    gateway refuses one meant for another device or trial, who sent it (``sender``: a random
+    id per assist instance, so two publishers cannot interleave), the model that computed it
+    (``model_version``, 0 = none) and how long it may be held (``hold_s``: the gateway holds it
+    at most this long, capped by its own limit, then its watchdog ramps the assist to zero).
     """
 
     seq: int
@@ -258,15 +231,21 @@ class ForceCommand:
     force_n: Vec3
     flags: int = 0
     model_version: int = 0
+    device_id: str = ""
+    trial_id: int = 0
+    task: str = ""
+    sender: int = 0
+    hold_s: float = 0.008
 
     KIND: ClassVar[str] = "command"
-    MAX_BYTES: ClassVar[int] = 256
-    LENGTH: ClassVar[int] = 8
+    MAX_BYTES: ClassVar[int] = 512
+    LENGTH: ClassVar[int] = 13
 
     def _to_wire(self) -> bytes:
         return encode_command(
             self.seq, self.stamp_ns, self.state_seq, _vlist(self.force_n), int(self.flags),
-            self.model_version,
+            self.model_version, self.device_id, self.trial_id, self.task, self.sender,
+            self.hold_s,
         )  # fmt: skip
 
     @classmethod
@@ -275,7 +254,10 @@ class ForceCommand:
         if type(obj) is not tuple:
             raise MalformedPayload(f"top level is {type(obj).__name__}, expected array")
         _check_header(obj, cls.KIND, cls.LENGTH)
-        _, _, seq, stamp, state_seq, force, flags, model_version = obj
+        _, _, seq, stamp, sender, device_id, trial_id, task, state_seq, force, flags, model_version, hold = obj
+        hold_s = _float(hold, "hold_s")
+        if not 0.0 < hold_s <= 1.0:
+            raise InvalidValue(f"hold_s={hold_s!r} must be in (0, 1] s")
         msg = _new(cls)
         msg.__dict__.update(
             seq=_uint(seq, "seq"),
@@ -284,15 +266,34 @@ class ForceCommand:
             force_n=_vec3(force, "force_n"),
             flags=_uint(flags, "flags"),
             model_version=_uint(model_version, "model_version"),
+            device_id=_short_str(device_id, "device_id"),
+            trial_id=_uint(trial_id, "trial_id"),
+            task=_short_str(task, "task"),
+            sender=_uint(sender, "sender"),
+            hold_s=hold_s,
         )
         return msg
 
 
 def encode_command(
-    seq: int, stamp_ns: int, state_seq: int, force_n: Any, flags: int, model_version: int
-) -> bytes:
-    """Hot-path encoder of a ForceCommand: ``force_n`` a list/tuple of 3 Python floats."""
-    return _packb([SCHEMA_VERSION, "command", seq, stamp_ns, state_seq, force_n, flags, model_version])
+    seq: int, stamp_ns: int, state_seq: int, force_n: Any, flags: int, model_version: int,
+    device_id: str, trial_id: int, task: str, sender: int, hold_s: float,
+) -> bytes:  # fmt: skip
+    """Hot-path encoder of a ForceCommand: ``force_n`` a list/tuple of 3 Python floats.
+
+    Layout: ``[1, "command", seq, stamp_ns, sender, device_id, trial_id, task, state_seq,
+    force_n[3], flags, model_version, hold_s]`` (13 items).
+    """
+    return _packb([SCHEMA_VERSION, "command", seq, stamp_ns, sender, device_id, trial_id, task,
+                   state_seq, force_n, flags, model_version, hold_s])  # fmt: skip
+
+
+def _short_str(value: Any, name: str, max_len: int = 128) -> str:
+    if type(value) is not str:
+        raise WrongFieldType(f"{name}={value!r} ({type(value).__name__}), expected str")
+    if len(value) > max_len:
+        raise InvalidValue(f"{name} has {len(value)} characters > {max_len}")
+    return value
 
 
 def _vlist(v: Any) -> list[float]:

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from gateway.errors import DeviceFault
-from gateway.loop import CommandSlot, CycleStats, DeadlineSchedule, GatewayCore, run_loop
+from gateway.errors import DeviceFault, TrialError
+from gateway.loop import CommandSlot, CycleStats, DeadlineSchedule, GatewayCore, run_guarded, run_loop
 from gateway.safety import Safety
 from wire import FaultEvent, ForceCommand, HapticState, SessionEvent, StateFlags, decode
 
@@ -25,7 +26,7 @@ def test_run_loop_with_fake_clock_keeps_1khz_without_drift():
     class Core:
         n = 0
 
-        def cycle(self, late=False):
+        def cycle(self, now_s=None, late=False):
             self.n += 1
             t[0] += 0.0003  # work
 
@@ -38,9 +39,14 @@ def test_run_loop_with_fake_clock_keeps_1khz_without_drift():
     assert abs(figures["loop_rate_hz"] - 1000) < 5
 
 
+def cmd(seq, state_seq=0, force=(0.0, 0.0, 0.0), sender=7, **kw):
+    fields = {"device_id": "hd2-1", "trial_id": 1, "task": "spring", "hold_s": 0.008} | kw
+    return ForceCommand(seq, 0, state_seq, force, sender=sender, **fields)
+
+
 def test_command_slot_latest_wins_and_counts():
     slot = CommandSlot()
-    c = [ForceCommand(i, 0, i, (float(i), 0.0, 0.0)) for i in range(1, 5)]
+    c = [cmd(i, i, (float(i), 0.0, 0.0)) for i in range(1, 5)]
     slot.offer(c[0])
     slot.offer(c[1])
     assert slot.take() is c[1] and slot.superseded == 1
@@ -49,10 +55,25 @@ def test_command_slot_latest_wins_and_counts():
     assert slot.out_of_order == 1 and slot.take() is None
     slot.offer(c[3])
     assert slot.take() is c[3]
-    restarted = ForceCommand(1, 0, 1, (0.0, 0.0, 0.0))
-    slot.offer(ForceCommand(5000, 0, 1, (0.0, 0.0, 0.0)))
-    slot.offer(restarted)  # a restarted sender (seq far back) is accepted
-    assert slot.take() is restarted
+    far_back = cmd(1, 1)
+    slot.offer(cmd(5000, 1))
+    slot.offer(far_back)  # the same sender far back is still out of order (no wrap-around)
+    assert slot.take().seq == 5000 and slot.out_of_order == 2
+
+
+def test_command_slot_a_second_sender_waits_until_the_first_expires():
+    slot = CommandSlot()
+    slot.offer(cmd(10, sender=1))
+    assert slot.take().sender == 1
+    intruder = cmd(1, sender=2, force=(9.0, 9.0, 9.0))
+    slot.offer(intruder)
+    assert slot.foreign == 1
+    assert slot.take(active_expired=False) is None  # sender 1 still holds the device
+    slot.offer(cmd(11, sender=1))
+    assert slot.take(active_expired=True).sender == 1  # its newest command comes first
+    assert slot.take(active_expired=True) is intruder  # expired and silent: sender 2 takes over
+    slot.offer(cmd(12, sender=1))
+    assert slot.take() is None and slot.foreign == 2  # and now sender 1 is the foreign one
 
 
 class FakeDevice:
@@ -60,6 +81,8 @@ class FakeDevice:
         self.t, self.x, self.v = 0.0, np.zeros(3), np.zeros(3)
         self.applied = []
         self.fail = False
+        self.frozen = False
+        self.zeroed = 0
 
     def read(self):
         from gateway.device import DeviceReading
@@ -73,7 +96,12 @@ class FakeDevice:
         self.applied.append(list(f))
 
     def step(self):
-        self.t += 0.001
+        if not self.frozen:
+            self.t += 0.001
+
+    def zero_force(self):
+        self.zeroed += 1
+        self.applied.append([0.0, 0.0, 0.0])
 
 
 class SpringTask:
@@ -87,11 +115,28 @@ class SpringTask:
         return {"completed": False, "samples": len(t)}
 
 
+class Clock:
+    """The gateway's own clock: 1 ms per cycle whatever the device's time does."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        self.t += 0.001
+        return self.t
+
+
 def make_core():
     dev, states, events = FakeDevice(), [], []
     core = GatewayCore(dev, SpringTask(), Safety(), states.append, events.append,
-                       wall_ns=lambda: 123)  # fmt: skip
+                       wall_ns=lambda: 123, clock=Clock())  # fmt: skip
     return core, dev, states, events
+
+
+def start(core, **params):
+    answer = core.submit("start_trial", {"task": "spring", "duration_s": 0.5, "assist": True} | params)
+    core.cycle()
+    return answer.get_nowait()
 
 
 def test_cycle_publishes_state_and_trial_runs_to_timeout():
@@ -106,7 +151,7 @@ def test_cycle_publishes_state_and_trial_runs_to_timeout():
     assert answer.get_nowait()["trial_id"] == 1
     assert isinstance(events[-1], SessionEvent) and events[-1].event == "trial_started"
     for _ in range(30):
-        core.slot.offer(ForceCommand(core.seq + 1, 0, core.seq, (0.5, 0.0, 0.0)))
+        core.slot.offer(cmd(core.seq + 1, core.seq, (0.5, 0.0, 0.0)))
         core.cycle()
     s = decode(states[-1], HapticState)
     assert s.flags & StateFlags.TRIAL_ACTIVE and s.flags & StateFlags.REPRODUCTION
@@ -129,11 +174,156 @@ def test_bad_trial_request_is_answered_with_the_error():
     assert isinstance(answer.get_nowait(), ValueError)
 
 
-def test_device_fault_zeroes_force_and_publishes_fault():
+def test_device_fault_zeroes_force_sends_it_and_publishes_one_fault():
     core, dev, states, events = make_core()
     core.cycle()
     dev.fail = True
-    core.cycle()
-    assert dev.applied[-1] == [0.0, 0.0, 0.0]
-    assert isinstance(events[-1], FaultEvent) and events[-1].reason == "device"
+    for _ in range(5):
+        core.cycle()
+    assert dev.applied[-1] == [0.0, 0.0, 0.0] and dev.zeroed == 5  # sent on every faulted cycle
+    faults = [e for e in events if isinstance(e, FaultEvent) and e.reason == "device"]
+    assert len(faults) == 1 and faults[0].active  # one event per episode, not one per cycle
     assert core.device_faults == 1
+    dev.fail = False
+    core.cycle()
+    cleared = [e for e in events if isinstance(e, FaultEvent) and e.reason == "device"]
+    assert len(cleared) == 2 and not cleared[-1].active
+
+
+BAD_REQUESTS = [
+    ("start_trial", {"task": "spring", "duration_s": "x"}),  # the TypeError that killed the loop
+    ("start_trial", {"task": 5}),
+    ("start_trial", {}),
+    ("start_trial", {"task": "spring", "seed": "a"}),
+    ("start_trial", {"task": "spring", "seed": -1}),
+    ("start_trial", {"task": "spring", "impairment": [1]}),
+    ("start_trial", {"task": "spring", "fatigue": None}),
+    ("start_trial", {"task": "spring", "assist": "yes"}),
+    ("start_trial", {"task": "spring", "phase": ["x"]}),
+    ("start_trial", {"task": "spring", "controller": {"a": 1}}),
+    ("start_trial", {"task": "spring", "session_id": 3}),
+    ("start_trial", {"task": "spring", "bogus": 1}),
+    ("start_trial", ["task", "spring"]),
+    ("stop_trial", {"now": True}),
+    ("rearm", {"force": 1}),
+    ("estop", {"reason": 5}),
+    ("fly", {}),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("op,params", BAD_REQUESTS)
+def test_a_malformed_request_is_answered_and_the_loop_runs_on(op, params):
+    core, dev, states, events = make_core()
+    answer = core.submit(op, params)
+    core.cycle()
+    core.cycle()
+    assert isinstance(answer.get_nowait(), TrialError)
+    assert len(states) == 2 and core.trials.current is None
+    assert core.refusals()["invalid_request"] == 1
+    assert start(core, person=None) if op != "estop" else True
+
+
+def test_a_malformed_estop_still_latches():
+    core, dev, states, events = make_core()
+    answer = core.submit("estop", {"reason": ["x"], "extra": 1})
+    core.cycle()
+    assert isinstance(answer.get_nowait(), TrialError) and core.safety.estop_latched
+
+
+def test_estop_is_latched_before_a_start_queued_in_the_same_cycle():
+    core, dev, states, events = make_core()
+    started = core.submit("start_trial", {"task": "spring", "assist": True})
+    stopped = core.submit("estop", {"reason": "button"})
+    core.cycle()
+    assert isinstance(started.get_nowait(), TrialError)  # refused: the e-stop came first
+    assert stopped.get_nowait() == {"estop_latched": True}
+    assert core.trials.current is None and core.safety.estop_latched
+    rearmed = core.submit("rearm", {})
+    core.cycle()
+    assert rearmed.get_nowait()["rearmed"] and core.trials.current is None
+
+
+def test_estop_ends_the_running_trial_and_a_later_rearm_cannot_resume_it():
+    core, dev, states, events = make_core()
+    assert start(core)["trial_id"] == 1
+    core.submit("estop", {})
+    core.cycle()
+    assert core.trials.current is None and core.trials.get(1).end_reason == "estop"
+    core.submit("rearm", {})
+    core.cycle()
+    core.slot.offer(cmd(1, core.seq, (5.0, 0.0, 0.0)))
+    core.cycle()
+    s = decode(states[-1], HapticState)
+    assert s.trial_id == 0 and s.assist_force_n == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("field,value,reason", [
+    ("device_id", "hd2-2", "wrong_device"),
+    ("trial_id", 2, "wrong_trial"),
+    ("task", "cake", "wrong_task"),
+])  # fmt: skip
+def test_a_command_for_another_device_trial_or_task_is_refused(field, value, reason):
+    core, dev, states, events = make_core()
+    start(core)
+    for k in range(30):
+        core.slot.offer(cmd(k + 1, core.seq, (5.0, 0.0, 0.0), **{field: value}))
+        core.cycle()
+    s = decode(states[-1], HapticState)
+    assert s.assist_force_n == (0.0, 0.0, 0.0) and s.flags & StateFlags.COMMAND_REFUSED
+    assert core.refusals()[reason] == 30
+
+
+def test_commands_outside_a_trial_are_refused():
+    core, dev, states, events = make_core()
+    core.slot.offer(cmd(1, 0, (5.0, 0.0, 0.0)))
+    core.cycle()
+    assert core.refusals()["no_trial"] == 1
+
+
+def test_a_second_publisher_cannot_interleave_with_the_assist():
+    core, dev, states, events = make_core()
+    start(core)
+    intruder = []
+    for k in range(80):  # the assist asks for 1 N, an intruder for 12 N, alternately
+        core.slot.offer(cmd(k + 1, core.seq, (1.0, 0.0, 0.0), sender=1))
+        core.slot.offer(cmd(k + 1, core.seq, (12.0, 0.0, 0.0), sender=666))
+        core.cycle()
+        intruder.append(decode(states[-1], HapticState).assist_force_n[0])
+    assert max(intruder) <= 1.0 + 1e-9 and intruder[-1] == pytest.approx(1.0)
+    assert core.slot.foreign == 80
+
+
+@pytest.mark.parametrize("fault", ["frozen", "backwards"])
+def test_a_device_clock_that_stops_or_goes_back_is_a_fault(fault):
+    core, dev, states, events = make_core()
+    start(core)
+    for k in range(20):
+        core.slot.offer(cmd(k + 1, core.seq, (3.0, 0.0, 0.0)))
+        core.cycle()
+    if fault == "frozen":
+        dev.frozen = True
+    else:
+        dev.t -= 0.5
+    for k in range(40):  # commands keep coming: only the device's clock is wrong
+        core.slot.offer(cmd(100 + k, core.seq, (3.0, 0.0, 0.0)))
+        core.cycle()
+    faults = [e for e in events if isinstance(e, FaultEvent) and e.reason == "device"]
+    assert faults and ("frozen" in faults[0].detail or "went back" in faults[0].detail)
+    assert dev.applied[-1] == [0.0, 0.0, 0.0] and dev.zeroed > 0
+    assert core.trials.get(1).end_reason == "device_fault"
+
+
+def test_a_dying_loop_zeroes_the_force_and_the_exception_propagates():
+    core, dev, states, events = make_core()
+    start(core)
+    core.task = None
+    boom = RuntimeError("bug in the cycle")
+
+    def broken(now_s=None, late=False):
+        raise boom
+
+    core.cycle = broken
+    with pytest.raises(RuntimeError):
+        run_guarded(core, DeadlineSchedule(0.001, 0.0), CycleStats(), lambda: False,
+                    clock=lambda: 0.0, sleep=lambda s: None)  # fmt: skip
+    assert dev.applied[-1] == [0.0, 0.0, 0.0] and dev.zeroed == 1

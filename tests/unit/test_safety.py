@@ -17,14 +17,14 @@ def run(safety, t0, n, seq0, task=ZERO, vel=ZERO, assist=True, command=None):
     for k in range(n):
         t, seq = t0 + k * DT, seq0 + k
         if command is not None:
-            safety.set_command(command, seq, 0, t)
+            safety.set_command(command, seq, 0.008, t)
         out = safety.step(t, seq, task, vel, assist)
         outs.append((t, list(out.applied_force_n), list(out.assist_force_n), out.flags))
     return outs
 
 
 def test_assist_passes_when_fresh_and_ramps_to_zero_within_20_ms():
-    s = Safety(SafetyLimits(max_rate_n_per_s=(1e6,) * 3, reengage_time_s=0.0))
+    s = Safety(SafetyLimits(max_rate_n_per_s=1e6, reengage_time_s=0.0))
     outs = run(s, 0.0, 50, 1, command=(5.0, 0.0, -2.0))
     assert outs[-1][2] == [5.0, 0.0, -2.0]
     last_cmd_t = outs[-1][0]
@@ -39,7 +39,7 @@ def test_assist_passes_when_fresh_and_ramps_to_zero_within_20_ms():
 
 
 def test_assist_reengages_smoothly_after_a_trip():
-    s = Safety(SafetyLimits(max_rate_n_per_s=(1e6,) * 3, reengage_time_s=0.050))
+    s = Safety(SafetyLimits(max_rate_n_per_s=1e6, reengage_time_s=0.050))
     run(s, 0.0, 100, 1, command=(5.0, 0.0, 0.0))
     run(s, 0.100, 30, 101)  # commands stop: the watchdog ramps the assist to zero
     back = [a[0] for _, _, a, _ in run(s, 0.130, 60, 131, command=(5.0, 0.0, 0.0))]
@@ -56,19 +56,19 @@ def test_stalled_loop_ramps_by_its_whole_dt():
 
 
 def test_stale_by_state_seq_trips_even_if_commands_keep_coming():
-    s = Safety(SafetyLimits(max_state_lag=5, max_rate_n_per_s=(1e6,) * 3))
+    s = Safety(SafetyLimits(max_state_lag=5, max_rate_n_per_s=1e6))
     run(s, 0.0, 10, 1, command=(4.0, 0.0, 0.0))
     outs = []
     for k in range(30):  # commands keep arriving but answer an old state
         t = 0.010 + k * DT
-        s.set_command((4.0, 0.0, 0.0), 1, 0, t)
+        s.set_command((4.0, 0.0, 0.0), 1, 0.008, t)
         outs.append(s.step(t, 11 + k, ZERO, ZERO, True).assist_force_n[0])
     assert outs[-1] == 0.0
     assert s.stale_cycles > 0
 
 
 def test_rate_limit_spreads_a_jump_and_flags_it():
-    s = Safety(SafetyLimits(max_rate_n_per_s=(1000.0,) * 3, reengage_time_s=0.0))
+    s = Safety(SafetyLimits(max_rate_n_per_s=1000.0, reengage_time_s=0.0))
     outs = run(s, 0.0, 12, 1, command=(10.0, 0.0, 0.0))
     assist = [a[0] for _, _, a, _ in outs]
     assert assist[1] == pytest.approx(1.0) and assist[-1] == pytest.approx(10.0)
@@ -77,12 +77,12 @@ def test_rate_limit_spreads_a_jump_and_flags_it():
 
 
 def test_force_limits_clip_total_and_assist_uses_only_headroom():
-    s = Safety(SafetyLimits(max_force_n=(10.0,) * 3, max_assist_n=(8.0,) * 3,
-                            max_rate_n_per_s=(1e6,) * 3, reengage_time_s=0.0))  # fmt: skip
-    outs = run(s, 0.0, 5, 1, task=(7.0, -12.0, 0.0), command=(20.0, 0.0, -9.0))
+    s = Safety(SafetyLimits(max_force_n=(10.0,) * 3, max_force_norm_n=30.0, max_assist_n=8.0,
+                            max_rate_n_per_s=1e6, reengage_time_s=0.0))  # fmt: skip
+    outs = run(s, 0.0, 5, 1, task=(7.0, -12.0, 0.0), command=(0.0, 0.0, -9.0))
     _, applied, assist, flags = outs[-1]
-    assert applied == [10.0, -10.0, -8.0]
-    assert assist == [3.0, 0.0, -8.0]
+    assert applied == [7.0, -10.0, -8.0]  # task clipped per axis; assist clipped to 8 N (norm)
+    assert assist == [0.0, 0.0, -8.0]
     assert flags & StateFlags.FORCE_CLIPPED
 
 
@@ -101,7 +101,7 @@ def test_no_command_flag_before_first_command():
 
 def test_estop_latches_damps_and_needs_rearm_and_fresh_command():
     s = Safety(SafetyLimits(estop_damping_n_s_m=5.0, estop_max_force_n=2.0,
-                            max_rate_n_per_s=(1e6,) * 3))  # fmt: skip
+                            max_rate_n_per_s=1e6))  # fmt: skip
     run(s, 0.0, 5, 1, command=(5.0, 0.0, 0.0))
     s.request_estop("button")
     outs = run(s, 0.005, 20, 6, task=(3.0, 0.0, 0.0), vel=(0.2, -1.0, 0.0),
@@ -120,7 +120,10 @@ def test_estop_latches_damps_and_needs_rearm_and_fresh_command():
 @pytest.mark.parametrize("kwargs", [
     {"command_timeout_s": 0.015, "ramp_time_s": 0.010},
     {"max_force_n": (1.0, 1.0)},
-    {"max_rate_n_per_s": (0.0, 1.0, 1.0)},
+    {"max_rate_n_per_s": 0.0},
+    {"max_assist_n": float("nan")},
+    {"max_dt_s": 0.0},
+    {"max_state_lag": 1.5},
     {"ramp_time_s": 0.0},
     {"max_state_lag": 0},
 ])  # fmt: skip
