@@ -121,24 +121,29 @@ class CommandSlot:
     """Latest-wins mailbox for ForceCommands: the zenoh callback offers, the loop takes.
 
     One sender is *active* at a time (``ForceCommand.sender``, random per assist instance):
-    its commands pass in ``seq`` order; another sender's newest command waits in ``candidate``
-    and is adopted only when the loop says the active sender's command has expired — so two
-    publishers can never interleave, and a restarted assist takes over within one hold time.
+    its commands pass in ``seq`` order. Another sender's newest command waits in ``candidate``
+    and is adopted only once the active sender has been silent for ``takeover_s`` of the
+    gateway's clock — far longer than the watchdog's 20 ms, so by then the assist is already
+    zero and a restarted assist takes over smoothly, while a second publisher can never
+    interleave with a live one (who may publish at all is the router's ACL's business).
     """
 
-    __slots__ = ("latest", "candidate", "active_sender", "generation", "taken", "received",
-                 "superseded", "out_of_order", "foreign", "_lock")  # fmt: skip
+    __slots__ = ("latest", "candidate", "active_sender", "takeover_s", "generation", "taken",
+                 "received", "superseded", "out_of_order", "foreign", "_active_seen_s",
+                 "_lock")  # fmt: skip
 
-    def __init__(self) -> None:
+    def __init__(self, takeover_s: float = 0.5) -> None:
         self.latest: ForceCommand | None = None
         self.candidate: ForceCommand | None = None
         self.active_sender: int | None = None
+        self.takeover_s = takeover_s
         self.generation = 0
         self.taken = 0
         self.received = 0
         self.superseded = 0
         self.out_of_order = 0
         self.foreign = 0
+        self._active_seen_s: float | None = None
         self._lock = threading.Lock()
 
     def offer(self, cmd: ForceCommand) -> None:
@@ -160,20 +165,22 @@ class CommandSlot:
             self.latest = cmd
             self.generation += 1
 
-    def take(self, active_expired: bool = False) -> ForceCommand | None:
-        """The newest command not yet taken, or None (loop thread). With ``active_expired``
-        and no new command of the active sender, a waiting candidate's sender takes over."""
+    def take(self, now_s: float) -> ForceCommand | None:
+        """The newest command not yet taken at gateway time ``now_s``, or None (loop thread);
+        a waiting candidate's sender takes over once the active one is silent long enough."""
         with self._lock:
             if self.generation != self.taken:
                 self.taken = self.generation
+                self._active_seen_s = now_s
                 return self.latest
-            cand = self.candidate
-            if not active_expired or cand is None:
+            cand, seen = self.candidate, self._active_seen_s
+            if cand is None or (seen is not None and now_s - seen <= self.takeover_s):
                 return None
             self.active_sender, self.latest, self.candidate = cand.sender, cand, None
             self.received += 1
             self.generation += 1
             self.taken = self.generation
+            self._active_seen_s = now_s
             return cand
 
 
@@ -387,7 +394,7 @@ class GatewayCore:
             flags = _TRIAL | (_ASSIST if assist_on else 0)
             flags |= _REPRO if log.params.phase == "reproduction" else 0
         task_f = self.task.render(pos, vel, trial_t) if self.task is not None else self._zero
-        cmd = self.slot.take(self.safety.command_expired(now_s))
+        cmd = self.slot.take(now_s)
         if cmd is not None:
             flags |= self._accept(cmd, log, now_s)
         self.seq += 1

@@ -166,10 +166,6 @@ class Safety:
         self._pending = None
         self._was_fresh = False
 
-    def command_expired(self, now_s: float) -> bool:
-        """True if no command is held or the held one is past its expiry at ``now_s``."""
-        return self._pending is None and (self._cmd_expiry_s is None or now_s > self._cmd_expiry_s)
-
     def request_estop(self, reason: str) -> None:
         """Ask for the e-stop (any thread); the loop latches it before anything else it does."""
         self._estop_request = reason or "estop"

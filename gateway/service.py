@@ -93,8 +93,13 @@ class GatewayService:
             return handler
 
         ops = {op: via_loop(op) for op in ("start_trial", "stop_trial", "estop", "rearm")}
-        ops["status"] = lambda request, key: self._status_dict()
+        ops["status"] = self._op_status
         return ops
+
+    def _op_status(self, request, key):
+        if request.params:
+            raise TrialError(f"status takes no parameters; got {sorted(request.params)}")
+        return self._status_dict()
 
     def _op_trial(self, request, key):
         trial_id = trial_id_from_key(key)

@@ -75,48 +75,66 @@ def start_trial(session, **params):
     return call(session, KEYS.control, "start_trial", base, timeout_s=5.0)
 
 
-def test_state_rate_above_800_hz(gateway):
+def test_states_stream_every_cycle_on_the_device_clock(gateway):
+    """Behaviour, not speed (the rate is measured by ``rehab bench loop``): states keep coming,
+    numbered in order, one per 1 ms of device time, and the status counts the cycles."""
     proc, listener = gateway
-    first = listener.last_state()
-    n0, t0 = len(listener.states), time.monotonic()
-    time.sleep(2.0)
-    n1, t1 = len(listener.states), time.monotonic()
-    last = listener.last_state()
-    rate = (n1 - n0) / (t1 - t0)
-    device_rate = (last.seq - first.seq) / max(1e-9, last.device_time_s - first.device_time_s)
-    print(f"\nstate rate received {rate:.0f} Hz, device-time rate {device_rate:.0f} Hz")
-    assert rate > 800, f"received {rate:.0f} Hz"
-    status = wait_for(lambda: listener.status and listener.status[-1], 5, what="a status")
-    print("status:", {k: getattr(status, k) for k in ("loop_rate_hz", "period_jitter_us",
-                                                      "max_lateness_us", "late_cycles", "cycles")})
-    assert status.loop_rate_hz > 800
+    n0 = len(listener.states)
+    wait_for(lambda: len(listener.states) > n0 + 500, 30, what="500 more states")
+    states = listener.decoded(n0)
+    seqs = [s.seq for s in states]
+    assert all(b > a for a, b in zip(seqs, seqs[1:]))  # in order (gaps: dropped on the bus)
+    consecutive = [(a, b) for a, b in zip(states, states[1:]) if b.seq == a.seq + 1]
+    assert consecutive and all(abs((b.device_time_s - a.device_time_s) - 0.001) < 1e-9
+                               for a, b in consecutive)  # fmt: skip
+    first = wait_for(lambda: listener.status and listener.status[-1], 5, what="a status")
+    later = wait_for(lambda: listener.status[-1].seq > first.seq and listener.status[-1], 5,
+                     what="a later status")  # fmt: skip
+    assert later.cycles > first.cycles and later.loop_rate_hz > 0
+    print(f"\nstatus: loop {later.loop_rate_hz:.0f} Hz, jitter {later.period_jitter_us:.0f} us, "
+          f"late {later.late_cycles}")
+
+
+class Answerer:
+    """A stand-in for the assist service: answers each state of a trial with ``force``."""
+
+    def __init__(self, session, force, sender=1, seq0=0, **overrides):
+        self.pub = qos.declare_publisher(session, KEYS.command, "command")
+        self.force, self.sender, self.overrides = force, sender, overrides
+        self.seq0, self.seq, self.last_answered = seq0, 0, 0
+        self.stopped = threading.Event()
+        self.sub = session.declare_subscriber(KEYS.state, self._on_state)
+
+    def _on_state(self, sample):
+        if self.stopped.is_set():
+            return
+        s = decode(sample.payload.to_bytes(), HapticState)
+        if not s.trial_id:
+            return
+        self.seq += 1
+        fields = {"device_id": KEYS.device_id, "trial_id": s.trial_id, "task": "door"}
+        fields.update(self.overrides)
+        self.pub.put(encode_command(self.seq0 + self.seq, time.time_ns(), s.seq, list(self.force), 0, 1,
+                                    fields["device_id"], fields["trial_id"], fields["task"],
+                                    self.sender, 0.008))  # fmt: skip
+        self.last_answered = s.seq
+
+    def stop(self):
+        self.stopped.set()
+        self.sub.undeclare()
 
 
 def test_watchdog_zeroes_assist_within_20_ms_of_last_command(gateway, zsession):
     proc, listener = gateway
     start_trial(zsession)
-    pub = qos.declare_publisher(zsession, KEYS.command, "command")
     # answer each state with a constant assist for ~0.5 s (a stand-in for the assist service)
-    seq = [0]
-    last_answered = [0]
-    stop = threading.Event()
-
-    def on_state(sample):
-        if stop.is_set():
-            return
-        s = decode(sample.payload.to_bytes(), HapticState)
-        seq[0] += 1
-        pub.put(encode_command(seq[0], time.time_ns(), s.seq, [2.0, 0.0, 0.0], 0, 1))
-        last_answered[0] = s.seq
-
-    sub = zsession.declare_subscriber(KEYS.state, on_state)
+    answerer = Answerer(zsession, (2.0, 0.0, 0.0))
     start_index = len(listener.states)
     wait_for(lambda: (s := listener.last_state()) and s.assist_force_n[0] > 1.9, 10,
              what="assist applied")  # fmt: skip
     time.sleep(0.3)
-    stop.set()
-    sub.undeclare()
-    last_seq = last_answered[0]
+    answerer.stop()
+    last_seq = answerer.last_answered
     wait_for(lambda: (s := listener.last_state()) and s.seq > last_seq + 100, 10, what="states after")
     states = [s for s in listener.decoded(start_index)]
     by_seq = {s.seq: s for s in states}
@@ -130,6 +148,63 @@ def test_watchdog_zeroes_assist_within_20_ms_of_last_command(gateway, zsession):
     st = wait_for(lambda: listener.status and listener.status[-1].watchdog_trips >= 1
                   and listener.status[-1], 5, what="watchdog trip counted")  # fmt: skip
     assert st.commands_received > 50
+
+
+@pytest.mark.parametrize("who,overrides", [
+    ("another device's", {"device_id": "hd2-other"}),
+    ("another trial's", {"trial_id": 424242}),
+    ("another task's", {"task": "cake"}),
+    ("a second sender's", {}),
+])  # fmt: skip
+def test_a_stranger_s_command_never_moves_the_device(gateway, zsession, who, overrides):
+    """While the assist answers with 1 N, a second publisher asks for 12 N on the same key."""
+    proc, listener = gateway
+    start_trial(zsession)
+    assist = Answerer(zsession, (1.0, 0.0, 0.0), sender=1)
+    wait_for(lambda: (s := listener.last_state()) and s.assist_force_n[0] > 0.99, 10,
+             what="the assist's 1 N applied")  # fmt: skip
+    start_index = len(listener.states)
+    # a stranger who knows the protocol: sequence numbers far ahead of the assist's
+    stranger = Answerer(zsession, (12.0, 0.0, 0.0), sender=2, seq0=10**9, **overrides)
+    wait_for(lambda: stranger.seq > 300, 10, what="300 commands from the stranger")
+    stranger.stop()
+    assist.stop()
+    applied = [s.assist_force_n[0] for s in listener.decoded(start_index)]
+    print(f"\n{who} command: largest assist applied {max(applied):.3f} N")
+    assert applied and max(applied) <= 1.0 + 1e-9
+    status = call(zsession, KEYS.control, "status", {}, 5.0)
+    refused = status["rejections"]["loop"]
+    assert sum(refused.values()) > 0, refused
+
+
+BAD_CONTROL = [
+    ("start_trial", {"task": "door", "duration_s": "x"}),
+    ("start_trial", {"task": "door", "seed": "a"}),
+    ("start_trial", {"task": "door", "impairment": [1]}),
+    ("start_trial", {"task": "door", "assist": "yes"}),
+    ("start_trial", {"task": "door", "colour": "red"}),
+    ("start_trial", {"task": "nope"}),
+    ("start_trial", {"task": "door", "person": "nobody"}),
+    ("start_trial", {}),
+    ("stop_trial", {"now": True}),
+    ("rearm", {"force": 1}),
+    ("status", {"extra": 1}),
+    ("launch", {}),
+]  # fmt: skip
+
+
+def test_every_control_op_with_bad_params_gets_an_error_and_the_loop_runs_on(gateway, zsession):
+    proc, listener = gateway
+    errors = {}
+    for op, params in BAD_CONTROL:
+        with pytest.raises(RemoteError) as caught:
+            call(zsession, KEYS.control, op, params, 5.0)
+        errors[(op, str(params))] = caught.value.error
+    print("\n" + "\n".join(f"{k}: {v}" for k, v in errors.items()))
+    n = len(listener.states)
+    wait_for(lambda: len(listener.states) > n + 200, 10, what="states still flowing")
+    assert proc.alive()
+    assert start_trial(zsession, duration_s=0.3)["trial_id"] >= 1  # and the loop still serves
 
 
 def test_garbage_on_every_key_is_counted_and_harmless(gateway, zsession):

@@ -49,31 +49,32 @@ def test_command_slot_latest_wins_and_counts():
     c = [cmd(i, i, (float(i), 0.0, 0.0)) for i in range(1, 5)]
     slot.offer(c[0])
     slot.offer(c[1])
-    assert slot.take() is c[1] and slot.superseded == 1
-    assert slot.take() is None
+    assert slot.take(0.0) is c[1] and slot.superseded == 1
+    assert slot.take(0.0) is None
     slot.offer(c[0])  # older: ignored
-    assert slot.out_of_order == 1 and slot.take() is None
+    assert slot.out_of_order == 1 and slot.take(0.0) is None
     slot.offer(c[3])
-    assert slot.take() is c[3]
+    assert slot.take(0.0) is c[3]
     far_back = cmd(1, 1)
     slot.offer(cmd(5000, 1))
     slot.offer(far_back)  # the same sender far back is still out of order (no wrap-around)
-    assert slot.take().seq == 5000 and slot.out_of_order == 2
+    assert slot.take(0.0).seq == 5000 and slot.out_of_order == 2
 
 
-def test_command_slot_a_second_sender_waits_until_the_first_expires():
-    slot = CommandSlot()
+def test_command_slot_a_second_sender_waits_until_the_first_is_silent():
+    slot = CommandSlot(takeover_s=0.5)
     slot.offer(cmd(10, sender=1))
-    assert slot.take().sender == 1
+    assert slot.take(0.0).sender == 1
     intruder = cmd(1, sender=2, force=(9.0, 9.0, 9.0))
     slot.offer(intruder)
     assert slot.foreign == 1
-    assert slot.take(active_expired=False) is None  # sender 1 still holds the device
+    assert slot.take(0.4) is None  # sender 1 silent for less than takeover_s: still its device
     slot.offer(cmd(11, sender=1))
-    assert slot.take(active_expired=True).sender == 1  # its newest command comes first
-    assert slot.take(active_expired=True) is intruder  # expired and silent: sender 2 takes over
+    assert slot.take(0.45).sender == 1
+    assert slot.take(0.9) is None  # 0.45 s of silence: not yet
+    assert slot.take(0.96) is intruder  # silent for longer: the new sender takes over
     slot.offer(cmd(12, sender=1))
-    assert slot.take() is None and slot.foreign == 2  # and now sender 1 is the foreign one
+    assert slot.take(0.97) is None and slot.foreign == 2  # and now sender 1 is the foreign one
 
 
 class FakeDevice:
