@@ -36,6 +36,7 @@ from clinic import wire_mapping as wm
 from clinic.telemetry import Decimator
 from wire.errors import InvalidIdError
 from wire.keys import Keys, validate_id
+from wire.state_batch import StateBatch
 from wire.messages import (DecodeCounters, DeviceStatus, FaultEvent, HapticState, ServiceStatus,
                            SessionEvent, StateFlags)
 from wire.rpc import PeerUnavailable, RemoteError, call
@@ -558,9 +559,9 @@ class ZenohBus:
         decimator, counters = Decimator(max_rate_hz), self.counters["state"]
 
         def on_state(sample) -> None:
-            state = counters.try_decode(sample.payload.to_bytes(), HapticState)
-            if state is not None and decimator.keep(state.stamp_ns):
-                _offer_threadsafe(loop, queue, _state_dict(state))
+            batch = counters.try_decode(sample.payload.to_bytes(), StateBatch)
+            if batch is not None and decimator.keep(batch.stamp_ns):
+                _offer_threadsafe(loop, queue, _state_dict(batch.state(-1)))
 
         with self._lock:
             self._streams.setdefault(device_id, []).append((loop, queue))

@@ -22,7 +22,8 @@ from gateway.errors import DeviceFault, TrialError
 from gateway.safety import Safety
 from gateway.trials import TrialBook, TrialParams
 from wire.flags import StateFlags
-from wire.messages import FaultEvent, ForceCommand, SessionEvent, encode_state
+from wire.messages import FaultEvent, ForceCommand, SessionEvent
+from wire.state_batch import MAX_ROWS, ROW, encode_batch
 
 _TRIAL = int(StateFlags.TRIAL_ACTIVE)
 _ASSIST = int(StateFlags.ASSIST_ENABLED)
@@ -196,14 +197,21 @@ class GatewayCore:
     ``wall_ns()`` stamps messages; ``clock()`` is the gateway's own monotonic clock (s), the
     one every safety time is measured on. ``device`` follows ``gateway.device.HapticDevice``;
     ``task`` is a ``simulator.tasks.Task`` (``render``, ``evaluate``, ``time_limit_s``) or None.
-    A device whose clock does not advance for ``device_stall_s`` of our clock is a fault.
+    A device whose clock does not advance for ``device_stall_s`` of our clock is a fault (a
+    backstop: a device that checks itself, like the UDP bridge at 20 ms, names the cause first).
+    Every cycle's sample is packed into the outgoing :class:`wire.StateBatch`, published every
+    ``publish_every`` cycles (1: per-sample mode), at once when a trial starts or ends (a batch
+    never spans two trials, and a trial's last samples go out before its end event).
     """
 
     def __init__(self, device, task, safety: Safety, publish_state: Callable[[bytes], Any],
                  emit: Callable[[Any], Any], *, device_id: str = "hd2-1", rate_hz: float = 1000.0,
                  make_task: Callable[[str], Any] | None = None, wall_ns: Callable[[], int] = time.time_ns,
                  clock: Callable[[], float] = time.perf_counter, keep_trials: int = 4,
-                 success_check_every: int = 100, device_stall_s: float = 0.020) -> None:  # fmt: skip
+                 success_check_every: int = 100, device_stall_s: float = 0.040,
+                 publish_every: int = 1) -> None:  # fmt: skip
+        if not 1 <= publish_every <= MAX_ROWS:
+            raise ValueError(f"publish_every={publish_every} must be in [1, {MAX_ROWS}]")
         self.device, self.task, self.safety = device, task, safety
         self.publish_state, self.emit, self.wall_ns = publish_state, emit, wall_ns
         self.clock = clock
@@ -215,6 +223,11 @@ class GatewayCore:
         self.success_check_every = success_check_every
         self.device_stall_s = device_stall_s
         self.seq = 0
+        self.publish_every = publish_every
+        self._batch = bytearray(ROW.size * publish_every)
+        self._batch_n = 0
+        self._batch_trial = 0
+        self.messages_published = 0
         self.states_published = 0
         self.device_faults = 0
         self.faults = 0
@@ -316,6 +329,7 @@ class GatewayCore:
             return None
         metrics = self._evaluate(log)
         self.trials.finish(reason, metrics)
+        self._flush()  # the trial's last samples reach the wire before its end event
         self._event("trial_ended", log)
         return log
 
@@ -366,7 +380,10 @@ class GatewayCore:
             self._device_fault(exc, now_s)
             return None, 0.0
         if self._faulted:
+            # Recovered (a reset simulator, a rebooted HD2 restarting its clock near 0): our
+            # device time continues one period after the last sample, never going back.
             self._faulted = False
+            self._time_offset_s = self._last_time_s + 1.0 / self.rate_hz - t
             self._fault("device", "device answering again", False, now_s)
         dev_s = self._time_offset_s + t
         self._last_time_s = dev_s
@@ -409,19 +426,32 @@ class GatewayCore:
         pos_l, vel_l = pos.tolist(), vel.tolist()
         acc_l, f_l = r.acceleration_m_s2.tolist(), r.force_n.tolist()
         applied, assist = out.applied_force_n, out.assist_force_n
-        self.publish_state(encode_state(
-            self.seq, self.wall_ns(), dev_s, trial_id, trial_t, pos_l, vel_l, acc_l, f_l,
-            applied, assist, flags,
-        ))  # fmt: skip
-        self.states_published += 1
+        row = (self.seq, dev_s, trial_t, *pos_l, *vel_l, *acc_l, *f_l, *applied, *assist, flags)
+        if trial_id != self._batch_trial:
+            self._flush()
+            self._batch_trial = trial_id
+        ROW.pack_into(self._batch, self._batch_n * ROW.size, *row)
+        self._batch_n += 1
+        if self._batch_n >= self.publish_every:
+            self._flush()
         changed = (flags ^ self._prev_flags) & 0b1111
         if changed:
             self._report_changes(flags, changed, dev_s)
         self._prev_flags = flags
         if log is not None:
-            log.append((self.seq, dev_s, trial_t, *pos_l, *vel_l, *acc_l, *f_l, *applied, *assist,
-                        flags))  # fmt: skip
+            log.append(row)
             self._check_end(log, trial_t)
+
+    def _flush(self) -> None:
+        """Publish the samples packed since the last message (if any) as one StateBatch."""
+        n = self._batch_n
+        if not n:
+            return
+        self._batch_n = 0
+        self.messages_published += 1
+        self.states_published += n
+        self.publish_state(encode_batch(self.messages_published, self.wall_ns(), self._batch_trial,
+                                        n, bytes(memoryview(self._batch)[: n * ROW.size])))  # fmt: skip
 
     def _accept(self, cmd: ForceCommand, log, now_s: float) -> int:
         """Hand ``cmd`` to safety if it is meant for this device's running trial; else count

@@ -26,14 +26,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", choices=("sim", "udp"), default="sim")
     parser.add_argument("--device-id", default="hd2-1")
     parser.add_argument("--task", default="door", help="task rendered when idle (door, cake)")
-    parser.add_argument("--rate-hz", type=float, default=1000.0)
+    parser.add_argument("--rate-hz", type=float, default=1000.0, help="device loop rate")
+    parser.add_argument("--stream-rate-hz", type=float, default=250.0,
+                        help="state messages per second, each carrying every sample since the "
+                             "last (250: 4 samples a message; 1000: the per-sample round trip)")
     parser.add_argument("--status-period-s", type=float, default=0.5)
     parser.add_argument("--max-force-n", type=float, default=20.0,
                         help="total force limit, per axis and on the vector's norm")
     parser.add_argument("--max-assist-n", type=float, default=15.0, help="assist limit (norm)")
     parser.add_argument("--max-rate-n-per-s", type=float, default=3000.0,
                         help="assist rate-of-change limit (norm)")
-    parser.add_argument("--command-timeout-s", type=float, default=0.008)
+    parser.add_argument("--command-timeout-s", type=float, default=0.012,
+                        help="longest a command is held (a command's own hold_s may shorten it)")
     parser.add_argument("--ramp-time-s", type=float, default=0.008)
     parser.add_argument("--keep-trials", type=int, default=4)
     parser.add_argument("--udp-listen", default="127.0.0.1:18001", help="udp: local host:port")
@@ -47,6 +51,17 @@ def _host_port(text: str) -> tuple[str, int]:
     if not host or not port.isdigit():
         raise InvalidSettingsError(f"{text!r} must be host:port")
     return host, int(port)
+
+
+def stream_period_cycles(rate_hz: float, stream_rate_hz: float) -> int:
+    """Loop cycles per state message; the stream rate must divide the loop rate."""
+    if not (rate_hz > 0 and stream_rate_hz > 0 and stream_rate_hz <= rate_hz):
+        raise InvalidSettingsError(f"--stream-rate-hz {stream_rate_hz} must be in (0, {rate_hz}]")
+    cycles = round(rate_hz / stream_rate_hz)
+    if abs(cycles * stream_rate_hz - rate_hz) > 1e-6 * rate_hz:
+        raise InvalidSettingsError(
+            f"--stream-rate-hz {stream_rate_hz} must divide --rate-hz {rate_hz} (e.g. 250, 500, 1000)")
+    return cycles
 
 
 def build_core_factory(args: argparse.Namespace, extra_stop: list):
@@ -80,11 +95,12 @@ def build_core_factory(args: argparse.Namespace, extra_stop: list):
         ramp_time_s=args.ramp_time_s,
     )
     task = make_task(args.task)
+    publish_every = stream_period_cycles(args.rate_hz, args.stream_rate_hz)
 
     def factory(publish_state, emit):
         return GatewayCore(device, task, Safety(limits), publish_state, emit,
                            device_id=args.device_id, rate_hz=args.rate_hz, make_task=make_task,
-                           keep_trials=args.keep_trials)  # fmt: skip
+                           keep_trials=args.keep_trials, publish_every=publish_every)  # fmt: skip
 
     return factory
 

@@ -11,7 +11,7 @@ to apply:
    a state more than ``max_state_lag`` samples old (or one from the future). After expiry the
    assist's *ceiling* falls linearly from 1 to 0 over ``ramp_time_s`` — computed from absolute
    time, so a stalled loop's next cycle is already at zero: the assist is zero at most
-   ``command_timeout_s + ramp_time_s`` (<= 20 ms, checked) after the last valid command,
+   ``command_timeout_s + ramp_time_s`` (12 + 8 <= 20 ms, checked) after the last valid command,
    whatever the loop or the network does. Fresh commands bring the gain back up over
    ``reengage_time_s``, so a trip and its recovery are both smooth at the hand.
 2. **Force-rate limit** on the assist command, on the vector (N/s). Every rate (the rate limit,
@@ -69,7 +69,9 @@ class SafetyLimits:
     max_force_norm_n: float = 20.0
     max_assist_n: float = 15.0  # norm of the assist vector
     max_rate_n_per_s: float = 3000.0  # norm of the assist's rate of change
-    command_timeout_s: float = 0.008  # longest a command is held (its own hold_s may shorten it)
+    # Longest a command is held; its own hold_s may shorten it. 12 ms: three 250 Hz stream
+    # periods, so two lost messages in a row cost nothing, and + ramp 8 ms is the 20 ms budget.
+    command_timeout_s: float = 0.012
     ramp_time_s: float = 0.008
     # After a trip (or at a trial's start) fresh commands bring the assist back in over this
     # long instead of at once: a network hiccup must not become a jolt at the patient's hand.

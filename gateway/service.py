@@ -37,6 +37,14 @@ _OPS_TIMEOUT_S = 2.0
 _DEVICE_KINDS = {"SimDevice": "mujoco", "UdpDevice": "hd2"}  # DeviceStatus.extra["device_kind"]
 
 
+def _device_counters(device) -> dict:
+    """A device's own counters (the UDP bridge's frames, faults, zero frames) as ``{"udp": ...}``."""
+    counters = getattr(device, "counters", None)
+    if not callable(counters):
+        return {}
+    return {"udp" if _DEVICE_KINDS.get(type(device).__name__) == "hd2" else "device": counters()}
+
+
 class GatewayService:
     """Owns the zenoh declarations of one gateway around a :class:`GatewayCore`."""
 
@@ -153,7 +161,7 @@ class GatewayService:
             rejections={**{k: c.snapshot() for k, c in self.counters.items()},
                         "loop": core.refusals()},
             extra={"device_faults": core.device_faults, "device_kind": _DEVICE_KINDS.get(
-                type(core.device).__name__, type(core.device).__name__)},
+                type(core.device).__name__, type(core.device).__name__), **_device_counters(core.device)},
             **figures, **core.counters(),
         )  # fmt: skip
 

@@ -17,17 +17,9 @@ import numpy as np
 from gateway.errors import TrialError
 from wire.keys import validate_id
 from wire.messages import SessionEvent, TrialRecord
+from wire.state_batch import COLUMNS
 
-COLUMNS: tuple[str, ...] = (
-    "seq", "device_time_s", "trial_time_s",
-    "position_m_x", "position_m_y", "position_m_z",
-    "velocity_m_s_x", "velocity_m_s_y", "velocity_m_s_z",
-    "acceleration_m_s2_x", "acceleration_m_s2_y", "acceleration_m_s2_z",
-    "force_n_x", "force_n_y", "force_n_z",
-    "applied_force_n_x", "applied_force_n_y", "applied_force_n_z",
-    "assist_force_n_x", "assist_force_n_y", "assist_force_n_z",
-    "flags",
-)  # fmt: skip
+# The record's columns are the state stream's rows: one layout from the loop to the wire.
 
 
 CONTROLLERS: tuple[str, ...] = ("adaptive", "fixed")

@@ -26,7 +26,6 @@ from wire import qos
 from wire.keys import Keys
 from wire.messages import (
     DecodeCounters,
-    HapticState,
     ModelAnnouncement,
     ModelBlob,
     ServiceStatus,
@@ -35,6 +34,7 @@ from wire.messages import (
     encode,
 )
 from wire.rpc import PeerUnavailable, RemoteError, call, serve_control
+from wire.state_batch import StateBatch
 
 log = logging.getLogger("rehab.learner")
 
@@ -134,10 +134,12 @@ class LearnerService:
         recording = self._recordings.get(self._device_of(str(sample.key_expr)))
         if recording is None:
             return  # not recording this device: do not pay for decoding its 1 kHz stream
-        state = self.counters["state"].try_decode(sample.payload.to_bytes(), HapticState)
-        if state is not None and recording.meta["trial_id"] == state.trial_id:
-            recording.add(state.seq, state.trial_time_s, state.position_m, state.velocity_m_s,
-                          state.acceleration_m_s2, state.force_n, state.assist_force_n)
+        batch = self.counters["state"].try_decode(sample.payload.to_bytes(), StateBatch)
+        if batch is not None and recording.meta["trial_id"] == batch.trial_id:
+            v = batch.values  # rows in wire.COLUMNS order: every sample since the last message
+            for b in range(0, batch.n * 22, 22):
+                recording.add(int(v[b]), v[b + 2], v[b + 3:b + 6], v[b + 6:b + 9], v[b + 9:b + 12],
+                              v[b + 12:b + 15], v[b + 18:b + 21])  # fmt: skip
 
     def _finish(self, recording: TrialRecording, event: SessionEvent) -> None:
         metrics = dict(event.metrics)

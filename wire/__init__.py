@@ -45,6 +45,7 @@ from wire.messages import (
     encode_command,
     encode_state,
 )
+from wire.state_batch import COLUMNS, StateBatch, decode_states, encode_batch
 
 # The network layer and request/reply load zenoh: imported on first use only, so a pure core
 # that needs two flag enums or a codec (gateway.safety, assist.controller) never loads zenoh.
@@ -74,6 +75,7 @@ __all__ = [
     "ControlRequest", "DecodeCounters", "DeviceStatus", "FaultEvent", "ForceCommand",
     "HapticState", "ModelAnnouncement", "ModelBlob", "ServiceStatus", "SessionEvent",
     "StateFlags", "TrialRecord", "decode", "encode", "encode_command", "encode_state",
+    "COLUMNS", "StateBatch", "decode_states", "encode_batch",
     "NetworkSettings", "add_network_arguments", "validate_endpoint",
     "PeerUnavailable", "RemoteError", "RpcError", "call", "serve_control",
 ]  # fmt: skip

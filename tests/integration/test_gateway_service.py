@@ -10,7 +10,7 @@ import pytest
 
 from tests.integration.conftest import wait_for
 from wire import (
-    DecodeCounters, DeviceStatus, ForceCommand, HapticState, Keys, SessionEvent, StateFlags, decode, encode,
+    DecodeCounters, DeviceStatus, Keys, SessionEvent, StateBatch, StateFlags, decode_states,
     encode_command,
 )  # fmt: skip
 from wire import qos
@@ -43,18 +43,19 @@ class Listener:
 
     def _on_state(self, sample):
         payload = sample.payload.to_bytes()
-        if self.counters.try_decode(payload, HapticState) is not None:
+        if self.counters.try_decode(payload, StateBatch) is not None:
             with self.lock:
                 self.states.append(payload)
 
     def decoded(self, start=0):
+        """The samples of the messages from index ``start`` on (a message carries several)."""
         with self.lock:
             raw = self.states[start:]
-        return [decode(b, HapticState) for b in raw]
+        return [s for b in raw for s in decode_states(b)]
 
     def last_state(self):
         with self.lock:
-            return decode(self.states[-1], HapticState) if self.states else None
+            return decode_states(self.states[-1])[-1] if self.states else None
 
 
 @pytest.fixture
@@ -80,13 +81,16 @@ def test_states_stream_every_cycle_on_the_device_clock(gateway):
     numbered in order, one per 1 ms of device time, and the status counts the cycles."""
     proc, listener = gateway
     n0 = len(listener.states)
-    wait_for(lambda: len(listener.states) > n0 + 500, 30, what="500 more states")
+    wait_for(lambda: len(listener.states) > n0 + 200, 30, what="200 more state messages")
     states = listener.decoded(n0)
     seqs = [s.seq for s in states]
     assert all(b > a for a, b in zip(seqs, seqs[1:]))  # in order (gaps: dropped on the bus)
     consecutive = [(a, b) for a, b in zip(states, states[1:]) if b.seq == a.seq + 1]
     assert consecutive and all(abs((b.device_time_s - a.device_time_s) - 0.001) < 1e-9
                                for a, b in consecutive)  # fmt: skip
+    with listener.lock:
+        sizes = [decode_states(b) for b in listener.states[n0:]]
+    assert {len(batch) for batch in sizes} == {4}  # the default stream: 4 samples a message
     first = wait_for(lambda: listener.status and listener.status[-1], 5, what="a status")
     later = wait_for(lambda: listener.status[-1].seq > first.seq and listener.status[-1], 5,
                      what="a later status")  # fmt: skip
@@ -108,7 +112,7 @@ class Answerer:
     def _on_state(self, sample):
         if self.stopped.is_set():
             return
-        s = decode(sample.payload.to_bytes(), HapticState)
+        s = decode_states(sample.payload.to_bytes())[-1]
         if not s.trial_id:
             return
         self.seq += 1

@@ -8,7 +8,7 @@ import pytest
 from gateway.errors import DeviceFault, TrialError
 from gateway.loop import CommandSlot, CycleStats, DeadlineSchedule, GatewayCore, run_guarded, run_loop
 from gateway.safety import Safety
-from wire import FaultEvent, ForceCommand, HapticState, SessionEvent, StateFlags, decode
+from wire import FaultEvent, ForceCommand, SessionEvent, StateBatch, StateFlags, decode, decode_states
 
 
 def test_deadlines_are_absolute_and_late_cycles_counted():
@@ -144,7 +144,7 @@ def test_cycle_publishes_state_and_trial_runs_to_timeout():
     core, dev, states, events = make_core()
     dev.x[:] = (0.1, 0.0, 0.0)
     core.cycle()
-    s = decode(states[-1], HapticState)
+    s = decode_states(states[-1])[-1]
     assert s.seq == 1 and s.trial_id == 0 and s.applied_force_n == (-1.0, 0.0, 0.0)
     answer = core.submit("start_trial", {"task": "spring", "duration_s": 0.05, "assist": True,
                                          "phase": "reproduction"})  # fmt: skip
@@ -154,7 +154,7 @@ def test_cycle_publishes_state_and_trial_runs_to_timeout():
     for _ in range(30):
         core.slot.offer(cmd(core.seq + 1, core.seq, (0.5, 0.0, 0.0)))
         core.cycle()
-    s = decode(states[-1], HapticState)
+    s = decode_states(states[-1])[-1]
     assert s.flags & StateFlags.TRIAL_ACTIVE and s.flags & StateFlags.REPRODUCTION
     assert s.assist_force_n[0] > 0.0
     for _ in range(40):
@@ -254,7 +254,7 @@ def test_estop_ends_the_running_trial_and_a_later_rearm_cannot_resume_it():
     core.cycle()
     core.slot.offer(cmd(1, core.seq, (5.0, 0.0, 0.0)))
     core.cycle()
-    s = decode(states[-1], HapticState)
+    s = decode_states(states[-1])[-1]
     assert s.trial_id == 0 and s.assist_force_n == (0.0, 0.0, 0.0)
 
 
@@ -269,7 +269,7 @@ def test_a_command_for_another_device_trial_or_task_is_refused(field, value, rea
     for k in range(30):
         core.slot.offer(cmd(k + 1, core.seq, (5.0, 0.0, 0.0), **{field: value}))
         core.cycle()
-    s = decode(states[-1], HapticState)
+    s = decode_states(states[-1])[-1]
     assert s.assist_force_n == (0.0, 0.0, 0.0) and s.flags & StateFlags.COMMAND_REFUSED
     assert core.refusals()[reason] == 30
 
@@ -289,7 +289,7 @@ def test_a_second_publisher_cannot_interleave_with_the_assist():
         core.slot.offer(cmd(k + 1, core.seq, (1.0, 0.0, 0.0), sender=1))
         core.slot.offer(cmd(k + 1, core.seq, (12.0, 0.0, 0.0), sender=666))
         core.cycle()
-        intruder.append(decode(states[-1], HapticState).assist_force_n[0])
+        intruder.append(decode_states(states[-1])[-1].assist_force_n[0])
     assert max(intruder) <= 1.0 + 1e-9 and intruder[-1] == pytest.approx(1.0)
     assert core.slot.foreign == 80
 
@@ -305,7 +305,7 @@ def test_a_device_clock_that_stops_or_goes_back_is_a_fault(fault):
         dev.frozen = True
     else:
         dev.t -= 0.5
-    for k in range(40):  # commands keep coming: only the device's clock is wrong
+    for k in range(60):  # commands keep coming: only the device's clock is wrong
         core.slot.offer(cmd(100 + k, core.seq, (3.0, 0.0, 0.0)))
         core.cycle()
     faults = [e for e in events if isinstance(e, FaultEvent) and e.reason == "device"]
@@ -328,3 +328,27 @@ def test_a_dying_loop_zeroes_the_force_and_the_exception_propagates():
         run_guarded(core, DeadlineSchedule(0.001, 0.0), CycleStats(), lambda: False,
                     clock=lambda: 0.0, sleep=lambda s: None)  # fmt: skip
     assert dev.applied[-1] == [0.0, 0.0, 0.0] and dev.zeroed == 1
+
+
+def test_states_are_batched_every_sample_once_and_a_batch_never_spans_two_trials():
+    dev, out = FakeDevice(), []
+    core = GatewayCore(dev, SpringTask(), Safety(), lambda b: out.append(("states", b)),
+                       lambda e: out.append(("event", e)), wall_ns=lambda: 123, clock=Clock(),
+                       publish_every=4)  # fmt: skip
+    for _ in range(6):
+        core.cycle()
+    core.submit("start_trial", {"task": "spring", "duration_s": 0.02})
+    for _ in range(40):
+        core.cycle()
+    batches = [decode(b, StateBatch) for kind, b in out if kind == "states"]
+    seqs = [s.seq for b in batches for s in b.states()]
+    assert seqs == list(range(1, len(seqs) + 1))  # every sample exactly once, in order
+    assert 46 - len(seqs) < 4  # at most one batch still being filled
+    assert all(1 <= b.n <= 4 for b in batches)
+    assert all({s.trial_id for s in b.states()} == {b.trial_id} for b in batches)
+    assert batches[1].n == 2 and batches[1].trial_id == 0  # flushed early: the trial started
+    ended = next(i for i, (kind, e) in enumerate(out) if kind == "event" and e.event == "trial_ended")
+    last_of_trial = max(i for i, (kind, b) in enumerate(out)
+                        if kind == "states" and decode(b, StateBatch).trial_id == 1)  # fmt: skip
+    assert last_of_trial < ended  # the trial's last samples go out before its end event
+    assert core.states_published == len(seqs) and core.messages_published == len(batches)

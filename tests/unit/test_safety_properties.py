@@ -24,6 +24,7 @@ from gateway.safety import ZERO_WITHIN_S, Safety, SafetyLimits
 from wire import StateFlags
 
 LIMITS = SafetyLimits()
+assert LIMITS.command_timeout_s + LIMITS.ramp_time_s <= ZERO_WITHIN_S
 EPS = 1e-9
 
 forces = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -97,8 +98,8 @@ def test_safety_claims_hold_over_arbitrary_sequences(task, script):
             assert _norm(assist) <= LIMITS.max_assist_n + EPS
             assert _norm(applied) <= LIMITS.max_force_norm_n + 1e-6
         assert _shrunk_distance(assist, prev) <= grow_max + 1e-6, (prev, assist)
-        if now - last_offer > ZERO_WITHIN_S - 0.004 + EPS:
-            # 16 ms (hold 8 + ramp 8) after the last command offered, nothing is left of it
+        if now - last_offer > LIMITS.command_timeout_s + LIMITS.ramp_time_s + EPS:
+            # hold + ramp (<= 20 ms) after the last command offered, nothing is left of it
             assert assist == [0.0, 0.0, 0.0], (now - last_offer, assist)
         prev = assist
 
