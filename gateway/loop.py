@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 from gateway.errors import DeviceFault, TrialError
 from gateway.safety import Safety
-from gateway.trials import TrialBook, TrialParams
+from gateway.trials import TrialBook, TrialParams, assist_measures
 from wire.flags import StateFlags
 from wire.messages import FaultEvent, ForceCommand, SessionEvent
 from wire.state_batch import MAX_ROWS, ROW, encode_batch
@@ -327,7 +327,7 @@ class GatewayCore:
         log = self.trials.current
         if log is None:
             return None
-        metrics = self._evaluate(log)
+        metrics = {**self._evaluate(log), **assist_measures(log.view(), self.rate_hz)}
         self.trials.finish(reason, metrics)
         self._flush()  # the trial's last samples reach the wire before its end event
         self._event("trial_ended", log)

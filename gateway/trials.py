@@ -137,6 +137,40 @@ class TrialLog:
         )  # fmt: skip
 
 
+_WATCHDOG_BIT = 1  # wire.StateFlags.WATCHDOG_TRIPPED
+_ASSIST_COLUMNS = [COLUMNS.index(f"assist_force_n_{axis}") for axis in "xyz"]
+_FLAGS_COLUMN = COLUMNS.index("flags")
+
+
+def assist_measures(rows: np.ndarray, rate_hz: float = 1000.0, window_s: float = 0.020,
+                    floor_n: float = 1.0, fall_to: float = 0.2) -> dict:
+    """How continuous the assistance was over a trial's record ``rows`` (n, len(COLUMNS)):
+
+    * ``watchdog_trips`` — cycles where the WATCHDOG flag rose (commands stopped or went stale);
+    * ``assist_dropouts`` — times the applied assist (norm) fell from >= ``floor_n`` to below
+      ``fall_to`` of that within ``window_s`` (what the hand feels as the assist dropping out),
+      each counted once, at its start;
+    * ``max_assist_step_n`` — the largest change of the assist vector between two samples, N.
+    """
+    n = rows.shape[0]
+    if n < 2:
+        return {"watchdog_trips": 0, "assist_dropouts": 0, "max_assist_step_n": 0.0}
+    flags = rows[:, _FLAGS_COLUMN].astype(np.int64)
+    tripped = (flags & _WATCHDOG_BIT) != 0
+    trips = int(np.count_nonzero(tripped[1:] & ~tripped[:-1]))
+    assist = rows[:, _ASSIST_COLUMNS]
+    norm = np.linalg.norm(assist, axis=1)
+    step = float(np.linalg.norm(np.diff(assist, axis=0), axis=1).max())
+    w = max(1, int(round(window_s * rate_hz)))
+    padded = np.concatenate([norm, np.full(w, np.inf)])
+    ahead = np.lib.stride_tricks.sliding_window_view(padded[1:], w)[:n].min(axis=1)
+    falls = (norm >= floor_n) & (ahead < fall_to * norm)
+    # one event per fall: a fall counts only if the sample before it was not already falling
+    starts = falls & ~np.concatenate([[False], falls[:-1]])
+    return {"watchdog_trips": trips, "assist_dropouts": int(np.count_nonzero(starts)),
+            "max_assist_step_n": step}
+
+
 def _number(value) -> bool:
     """A finite int or float, not a bool."""
     return (isinstance(value, (int, float)) and not isinstance(value, bool)

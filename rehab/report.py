@@ -88,6 +88,10 @@ def trial_entry(person: str, assist: bool, trial: dict, samples: dict | None, pr
     entry["measures_source"] = "live" if all(isinstance(metrics.get(k), (int, float)) for k in _LIVE) else "series"
     for key in ("mean_assist_inside_band_n", "mean_assist_outside_band_n", "share_of_samples_outside_band"):
         entry[key] = from_series.get(key)
+    # continuity of the assistance, from the gateway's own 1 kHz record (gateway.trials)
+    for key in ("watchdog_trips", "assist_dropouts", "max_assist_step_n"):
+        value = metrics.get(key)
+        entry[key] = value if isinstance(value, (int, float)) else None
     return entry
 
 
@@ -138,6 +142,15 @@ def task_claims(trials: list[dict], sweep: list[dict]) -> dict:
         claims["assistance_grows_with_impairment"] = {
             "holds": all(b >= a - 0.05 for a, b in zip(values, values[1:])) and values[-1] > values[0],
             "impairment": [s["impairment"] for s in ordered], "mean_assist_n": values}
+    nominal = [t for t in trials if t["assist"] and t.get("impairment") is None]
+    if nominal:
+        # What the patient's hand feels must not chatter: no assisted trial of the run's
+        # nominal plan may have the assist drop out (a missing measure is not a zero).
+        claims["assistance_never_drops_out"] = {
+            "holds": all(t.get("assist_dropouts") == 0 for t in nominal),
+            "dropouts": {f"{t['person']}/{t.get('controller')}": t.get("assist_dropouts") for t in nominal},
+            "watchdog_trips": {f"{t['person']}/{t.get('controller')}": t.get("watchdog_trips") for t in nominal},
+            "max_assist_step_n": max((t.get("max_assist_step_n") or 0.0) for t in nominal)}
     comparisons = {}
     for p in patients:
         adaptive, fixed = assisted.get(p), _find(trials, p, True, controller="fixed")
@@ -148,8 +161,10 @@ def task_claims(trials: list[dict], sweep: list[dict]) -> dict:
                 "adaptive_mean_assist_n": adaptive["mean_assist_n"], "fixed_mean_assist_n": fixed["mean_assist_n"]}
     if comparisons:
         claims["adaptive_leaves_patient_larger_share_than_fixed"] = {
-            "holds": all(c["same_completion"] and c["adaptive_patient_share"] > c["fixed_patient_share"]
-                         for c in comparisons.values()),
+            "holds": all(c["same_completion"] and c["adaptive_patient_share"] is not None
+                         and c["fixed_patient_share"] is not None
+                         and c["adaptive_patient_share"] > c["fixed_patient_share"]
+                         for c in comparisons.values()),  # a missing share never holds
             "by_patient": comparisons}
     return claims
 
@@ -296,14 +311,15 @@ def summary_markdown(report: dict) -> str:
         lines += [f"## {task}", "",
                   f"Model version `{str(model.get('version_id', ''))[:12]}`, K = {model.get('n_components')}, "
                   f"trained on {model.get('n_demonstrations')} demonstrations.", "",
-                  "| person | assist | controller | completed | time (s) | force RMSE (N) | in band | patient alone in band | mean assist (N) | peak assist (N) | patient share |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| person | assist | controller | completed | time (s) | force RMSE (N) | in band | patient alone in band | mean assist (N) | peak assist (N) | patient share | dropouts | watchdog trips |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for t in body["trials"]:
             lines.append("| " + " | ".join([
                 t["person"] + (f" (impairment {t['impairment']:.2f})" if t.get("impairment") is not None else ""),
                 _fmt(t["assist"]), t.get("controller") or "–", _fmt(t["completed"]), _fmt(t.get("completion_time_s"), 1),
                 _fmt(t.get("force_rmse_n")), _fmt(t.get("in_band_fraction")), _fmt(t.get("patient_in_band_fraction")),
-                _fmt(t.get("mean_assist_n")), _fmt(t.get("peak_assist_n")), _fmt(t.get("patient_share"))]) + " |")
+                _fmt(t.get("mean_assist_n")), _fmt(t.get("peak_assist_n")), _fmt(t.get("patient_share")),
+                _fmt(t.get("assist_dropouts")), _fmt(t.get("watchdog_trips"))]) + " |")
         if body.get("impairment_sweep"):
             lines += ["", "Impairment sweep (assisted): " + ", ".join(
                 f"{s['impairment']:.2f} → {_fmt(s['mean_assist_n'])} N, share {_fmt(s['patient_share'])}"

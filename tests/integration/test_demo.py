@@ -45,7 +45,7 @@ def test_report_shape(report):
 @pytest.mark.parametrize("task", ["door", "cake"])
 @pytest.mark.parametrize("claim", ["patients_fail_unassisted", "patients_complete_assisted",
                                    "assistance_larger_outside_band", "healthy_receives_little_assistance",
-                                   "assistance_grows_with_impairment"])
+                                   "assistance_grows_with_impairment", "assistance_never_drops_out"])
 def test_the_papers_claims_hold(report, task, claim):
     body, _, _ = report
     claims = body["tasks"][task]["claims"]

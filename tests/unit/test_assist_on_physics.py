@@ -1,6 +1,8 @@
 """The assistance law closed around the MuJoCo door, offline (no network): the paper's claims
 on physics, and why the printed law is not the default."""
 
+import collections
+
 import numpy as np
 import pytest
 
@@ -76,3 +78,48 @@ def test_printed_law_runs_away_on_a_compliant_hand(door):
     _, cooperative = trial(door, "patient-1")
     assert literal["peak_assist_n"] == pytest.approx(AdaptivePidSettings().force_limit_n)
     assert literal["patient_share"] < cooperative["patient_share"]
+
+
+def _run_multirate(door, person, batch, delay_periods):
+    """The assist as the multi-rate loop runs it: every sample through the controller, one
+    command per ``batch`` samples, applied ``delay_periods`` stream periods later and held."""
+    task, prepared = door
+    ctl = AssistController(AdaptivePidSettings(), AssistLaw())
+    ctl.set_model(prepared)
+    ctl.start_trial(1, True)
+    in_flight = collections.deque([(0.0, 0.0, 0.0)] * delay_periods)  # commands on their way
+    k = [0]
+    applied = {"force": (0.0, 0.0, 0.0)}
+    trace = []
+
+    def assist_fn(reading, t):
+        out = ctl.step(1, t, reading.position_m, reading.velocity_m_s, reading.acceleration_m_s2,
+                       reading.force_n, applied["force"])
+        k[0] += 1
+        if k[0] % batch == 0:  # a message goes out; its answer arrives delay_periods later
+            in_flight.append(out.force_n)
+            applied["force"] = in_flight.popleft()  # held by the gateway until the next one
+        trace.append(applied["force"][0])
+        return np.array(applied["force"])
+
+    record = run_trial(task, make_person(person, task), seed=11, assist=assist_fn,
+                       duration_s=task.time_limit_s)  # fmt: skip
+    return record.metrics, np.asarray(trace)
+
+
+@pytest.mark.parametrize("delay_periods", [1, 2, 3])
+def test_the_law_completes_without_oscillation_with_stream_delay(door, delay_periods):
+    """250 Hz stream (4 samples a message), the command 1–3 stream periods late: the patient
+    still completes, and the assist is as smooth as the per-sample loop's (its total variation
+    per second within 1.5× of the no-delay run's, no growing swing)."""
+    base_metrics, base = _run_multirate(door, "patient-1", batch=1, delay_periods=1)
+    metrics, trace = _run_multirate(door, "patient-1", batch=4, delay_periods=delay_periods)
+    assert base_metrics.completed and metrics.completed
+    variation, base_variation = np.abs(np.diff(trace)).sum(), np.abs(np.diff(base)).sum()
+    assert variation <= 1.5 * base_variation, (variation, base_variation)
+    assert np.abs(trace).max() <= np.abs(base).max() + 1.0
+    half = len(trace) // 2  # an oscillation that grows would swing more in the second half
+    swing = [np.abs(np.diff(part)).sum() / len(part) for part in (trace[:half], trace[half:])]
+    assert swing[1] <= max(swing[0], 1e-3), swing
+    print(f"\ndelay {delay_periods} x 4 ms: total variation {variation:.1f} N "
+          f"(per-sample loop {base_variation:.1f} N), per-sample swing by half {swing}")
