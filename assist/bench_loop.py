@@ -175,7 +175,9 @@ def _sizes() -> tuple[int, int]:
 
     v = [0.123456789, -0.5, 1e-3]
     state = encode_state(123456, time.time_ns(), 12.345, 7, 3.21, v, v, v, v, v, v, 1234)
-    return len(state), len(encode_command(123456, time.time_ns(), 123456, v, 8, 3))
+    # A command as the assist sends it: device id, trial, task, a 63-bit sender id, hold time.
+    command = encode_command(123456, time.time_ns(), 123456, v, 8, 3, "bench-1", 7, "door", 2**63 - 1, 0.012)
+    return len(state), len(command)
 
 
 def _connect(port: int, hello: bytes) -> socket.socket:

@@ -176,11 +176,23 @@ class AssistController:
     def model(self) -> PreparedModel | None:
         return self._prepared
 
-    def set_model(self, prepared: PreparedModel) -> None:
-        """Swap to a new model between two cycles; PID state is kept when the axes match."""
+    def set_model(self, prepared: PreparedModel | None) -> None:
+        """Swap to a new model between two cycles; PID state is kept when the axes match.
+
+        ``None`` clears the model (:meth:`clear_model`): from the next cycle on the controller
+        commands zero force flagged ``NO_MODEL``.
+        """
+        if prepared is None:
+            self.clear_model()
+            return
         if self._pid is None or self._pid.p != len(prepared.axes):
             self._pid = AdaptivePid(self.settings, len(prepared.axes))
         self._prepared = prepared
+
+    def clear_model(self) -> None:
+        """Forget the model (e.g. a trial of a task that has none): zero force, ``NO_MODEL``."""
+        self._prepared = None
+        self._pid = None
 
     def start_trial(self, trial_id: int, assist_enabled: bool) -> None:
         """Begin a trial: assistance starts from a clean integral and derivative."""

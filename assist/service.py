@@ -8,12 +8,27 @@ controller directly: both post to an inbox that the hot path drains at the start
 the controller is only ever mutated on the hot path's thread — a model swap or a trial start
 takes effect exactly between two cycles, and a command's ``model_version`` and
 ``MODEL_SWAPPED`` flag always describe the model that computed it.
+
+A model per task: a trial is assisted with exactly the last good model of its own task, or with
+none (zero force flagged ``NO_MODEL``) — never with the model of another task, e.g. the one the
+previous trial used. A model arriving for another task never touches the running trial; one
+arriving for its task swaps in between two cycles. The hot path keeps its own record of the trial
+the controller is set up for (``_run_trial``/``_run_task``) and answers only that trial's states:
+a state of a trial whose start it has not applied yet (start event late or lost, an assist
+started mid-trial while the device is being asked what the trial is) gets no command — its task,
+hence its model, is unknown — and the device's watchdog keeps that assist at zero.
+
+Every command names whom it is for (``device_id``, the state's ``trial_id``, the trial's
+``task``), its sender (a random id drawn once per service instance) and how long the gateway
+may hold it (``command_hold_s``).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import queue
+import secrets
 import threading
 import time
 from dataclasses import dataclass
@@ -31,7 +46,6 @@ from wire.messages import (
     CommandFlags,
     ControlRequest,
     DecodeCounters,
-    HapticState,
     ModelAnnouncement,
     ModelBlob,
     ServiceStatus,
@@ -41,6 +55,7 @@ from wire.messages import (
     encode_command,
 )
 from wire.rpc import call, reply_bytes
+from wire.state_batch import StateBatch
 
 log = logging.getLogger("rehab.assist")
 
@@ -58,6 +73,14 @@ class AssistServiceSettings:
     # answered: the device's watchdog would refuse the command anyway (its max_state_lag is 20
     # samples at 1 kHz), and skipping it is what lets a backlog drain instead of growing.
     max_state_delay_s: float = 0.020
+    # How long the gateway may hold one command (ForceCommand.hold_s, in (0, 1] s; the gateway
+    # caps it with its own limit): three periods of the default 250 Hz state stream, so two
+    # lost messages in a row cost nothing; + the gateway's 8 ms ramp is the 20 ms budget.
+    command_hold_s: float = 0.012
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.command_hold_s) and 0.0 < self.command_hold_s <= 1.0):
+            raise ValueError(f"command_hold_s must be in (0, 1] s; got {self.command_hold_s!r}")
 
 
 class ArrivalDelay:
@@ -111,14 +134,23 @@ class AssistService:
             "fixed": AssistController(replace(pid, adaptive=False)),
         }
         self.controller = self._controllers["adaptive"]
+        # Who sends these commands: a random id per instance (a restarted assist draws a new one),
+        # so the gateway can tell two publishers apart and never interleave their commands.
+        self.sender = secrets.randbits(63)
+        self._hold_s = float(self.settings.command_hold_s)
         self.counters = {"state": DecodeCounters(), "session": DecodeCounters(), "model": DecodeCounters(),
                          "performance": DecodeCounters()}
-        self.stats = {"cycles": 0, "commands": 0, "zero_commands": 0, "model_swaps": 0, "models_rejected": 0,
-                      "late_states_skipped": 0, "idle_states": 0, "cycle_us_max": 0.0, "cycle_us_sum": 0.0}
+        self.stats = {"cycles": 0, "commands": 0, "zero_commands": 0, "commands_without_model": 0,
+                      "model_swaps": 0, "models_rejected": 0, "late_states_skipped": 0, "idle_states": 0,
+                      "unknown_trial_states": 0, "cycle_us_max": 0.0, "cycle_us_sum": 0.0}
         self._delay = ArrivalDelay(self.settings.max_state_delay_s)
         self.models: dict[str, PreparedModel] = {}  # task -> last good model
+        # The trial as the session thread last set it up (start event or join) ...
         self._task = ""
         self._trial_id = 0
+        # ... and as the hot path applied it: the trial the controller is set up for (0: none).
+        self._run_trial = 0
+        self._run_task = ""
         self._session_id = ""
         self._assist_on = False
         self._perf: TrialPerformance | None = None
@@ -156,44 +188,53 @@ class AssistService:
     def _on_state(self, sample) -> None:
         started = time.perf_counter()
         if not self._inbox.empty():
-            # A swap is flagged on the first command computed with the new model (that cycle's
-            # state may turn out late or invalid and get no command of its own).
-            self._flag_swap |= self._apply_inbox()
-        state = self.counters["state"].try_decode(sample.payload.to_bytes(), HapticState)
-        if state is None:
-            self._publish(0, (0.0, 0.0, 0.0), CommandFlags.BAD_INPUT, 0)
+            self._apply_inbox()
+        batch = self.counters["state"].try_decode(sample.payload.to_bytes(), StateBatch)
+        if batch is None:
+            self._publish(0, (0.0, 0.0, 0.0), CommandFlags.BAD_INPUT, 0, self._run_trial, self._run_task)
             return
-        if state.trial_id == 0:
+        trial_id = batch.trial_id
+        if trial_id == 0:
             # No trial on the device: nothing to assist, and the device ignores assist commands
-            # outside trials — answering 1,000 idle states a second would only cost CPU.
-            self.stats["idle_states"] += 1
+            # outside trials — answering idle states would only cost CPU.
+            self.stats["idle_states"] += batch.n
             return
-        if state.trial_id != self._trial_id and state.trial_id not in self._asked:
-            # A trial whose start we did not see (this service started, or restarted, mid-trial):
-            # ask the device what it is, on the worker; until then the controller answers it
-            # as an unknown trial (no model: zero assistance, flagged).
-            self._asked.add(state.trial_id)
-            self._fetches.put(("trial", state.trial_id))
-        if self._delay.late(state.stamp_ns, time.time_ns()):
-            self.stats["late_states_skipped"] += 1
+        if trial_id != self._trial_id and trial_id not in self._asked:
+            # A trial whose start we did not see (this service started, or restarted, mid-trial,
+            # or its start event is late or lost): ask the device what it is, on the worker.
+            self._asked.add(trial_id)
+            self._fetches.put(("trial", trial_id))
+        if trial_id != self._run_trial:
+            # Not the trial the controller is set up for: its task, hence its model, is unknown
+            # here (yet). No command — the device's watchdog keeps the assist at zero — rather
+            # than one computed with whatever model the controller holds.
+            self.stats["unknown_trial_states"] += batch.n
+            return
+        if self._delay.late(batch.stamp_ns, time.time_ns()):
+            self.stats["late_states_skipped"] += batch.n
             return
         controller = self.controller
-        applied = state.assist_force_n
-        out = controller.step(state.trial_id, state.trial_time_s, state.position_m, state.velocity_m_s,
-                              state.acceleration_m_s2, state.force_n, applied)
+        perf = self._perf if trial_id == self._trial_id else None
+        v = batch.values
+        # Every sample goes through the controller (its integral and derivative see the 1 kHz
+        # signal whatever the stream rate); one command answers the batch's last sample.
+        for b in range(0, batch.n * 22, 22):
+            applied = v[b + 18:b + 21]
+            force_n = v[b + 12:b + 15]
+            out = controller.step(trial_id, v[b + 2], v[b + 3:b + 6], v[b + 6:b + 9], v[b + 9:b + 12],
+                                  force_n, applied)  # fmt: skip
+            if perf is not None and out.expected_force_n is not None:
+                ix = controller.model.index
+                perf.add([force_n[a] for a in ix], [applied[a] for a in ix], out.expected_force_n,
+                         out.sigma_n)  # fmt: skip
         flags = int(out.flags)
         if self._flag_swap:
             flags |= CommandFlags.MODEL_SWAPPED
             self._flag_swap = False
         prepared = controller.model
         force = out.force_n
-        self._publish(state.seq, (float(force[0]), float(force[1]), float(force[2])), flags,
-                      prepared.version if prepared else 0)
-        perf = self._perf
-        if perf is not None and state.trial_id == self._trial_id and out.expected_force_n is not None:
-            ix = prepared.index
-            perf.add([state.force_n[a] for a in ix], [applied[a] for a in ix],
-                     out.expected_force_n, out.sigma_n)
+        self._publish(int(v[(batch.n - 1) * 22]), (float(force[0]), float(force[1]), float(force[2])),
+                      flags, prepared.version if prepared else 0, trial_id, self._run_task)
         stats = self.stats
         stats["cycles"] += 1
         elapsed_us = (time.perf_counter() - started) * 1e6
@@ -201,34 +242,51 @@ class AssistService:
         if elapsed_us > stats["cycle_us_max"]:
             stats["cycle_us_max"] = elapsed_us
 
-    def _apply_inbox(self) -> bool:
-        """Apply the posted controller changes (hot path, between two cycles); True if a model swapped."""
-        swapped = False
+    def _apply_inbox(self) -> None:
+        """Apply the posted controller changes (hot path, between two cycles).
+
+        The model a trial uses is looked up here, at the moment the change is applied, in
+        ``self.models`` (the worker stores a good model there before it posts it): the latest
+        good model of the trial's own task, or None. A swap is flagged (``_flag_swap``) on the
+        first command computed with the new model — that cycle's state may turn out late or
+        invalid and get no command of its own; a trial start clears the flag (its first model
+        is not a swap).
+        """
         while True:
             try:
                 kind, item = self._inbox.get_nowait()
             except queue.Empty:
-                return swapped
+                return
             if kind == "model":
-                task, prepared = item
-                if task == self._task:
-                    self.controller.set_model(prepared)
-                    swapped = True
+                # A new good model of task ``item``: only a running trial of that task takes it.
+                if self._run_trial and item == self._run_task:
+                    prepared = self.models.get(item)
+                    if prepared is not None and prepared is not self.controller.model:
+                        self.controller.set_model(prepared)
+                        self._flag_swap = True
             elif kind == "trial_started":
-                controller, model, trial_id, assist_on = item
-                if model is not None:
-                    controller.set_model(model)
+                controller, trial_id, task, assist_on = item
+                # Exactly this task's model, or none (zero force, NO_MODEL): never the one the
+                # controller still holds from a trial of another task.
+                controller.set_model(self.models.get(task))
                 controller.start_trial(trial_id, assist_on)
-                self.controller = controller
+                self.controller, self._run_trial, self._run_task = controller, trial_id, task
+                self._flag_swap = False
             elif kind == "trial_ended":
-                self.controller.end_trial()
+                if item == self._run_trial:
+                    self.controller.end_trial()
+                    self._run_trial, self._run_task = 0, ""
 
-    def _publish(self, state_seq: int, force, flags: int, model_version: int) -> None:
+    def _publish(self, state_seq: int, force, flags: int, model_version: int, trial_id: int, task: str) -> None:
         self._seq += 1  # one per command sent: a gap at the receiver is a lost command
-        self._cmd_pub.put(encode_command(self._seq, time.time_ns(), state_seq, force, flags, model_version))
-        self.stats["commands"] += 1
+        self._cmd_pub.put(encode_command(self._seq, time.time_ns(), state_seq, force, flags, model_version,
+                                         self.keys.device_id, trial_id, task, self.sender, self._hold_s))
+        stats = self.stats
+        stats["commands"] += 1
         if force == (0.0, 0.0, 0.0):
-            self.stats["zero_commands"] += 1
+            stats["zero_commands"] += 1
+        if not model_version:
+            stats["commands_without_model"] += 1
 
     # -- session -----------------------------------------------------------------------------
     def _on_session(self, sample) -> None:
@@ -240,7 +298,7 @@ class AssistService:
                               str(event.params.get("controller", "adaptive")))
         elif event.event == "trial_ended" and event.trial_id == self._trial_id:
             perf, self._perf = self._perf, None
-            self._inbox.put(("trial_ended", None))
+            self._inbox.put(("trial_ended", event.trial_id))
             if perf is not None:
                 self._publish_summary(event, perf)
 
@@ -249,11 +307,11 @@ class AssistService:
         controller = self._controllers.get(mode, self._controllers["adaptive"])
         self._task, self._trial_id, self._session_id = task, trial_id, session_id
         self._assist_on = assist_on
-        model = self.models.get(task)
-        if model is None:
+        if task not in self.models:
             self._fetches.put(("current", task))
         self._perf = TrialPerformance(self.settings.pid.band_sigmas)
-        self._inbox.put(("trial_started", (controller, model, trial_id, assist_on)))
+        # The hot path takes the task's model when it applies the start (see _apply_inbox).
+        self._inbox.put(("trial_started", (controller, trial_id, task, assist_on)))
 
     def _publish_summary(self, event: SessionEvent, perf: TrialPerformance) -> None:
         prepared = self.controller.model
@@ -367,16 +425,24 @@ class AssistService:
             log.warning("model %s v%s of %s rejected; keeping the last good one: %s",
                         ann.model_id[:12], ann.version, ann.task, exc)
             return
-        self.models[ann.task] = prepared
+        self._accept_model(ann.task, prepared)
+
+    def _accept_model(self, task: str, prepared: PreparedModel) -> None:
+        """Keep a verified model as ``task``'s last good one; a running trial of ``task`` swaps
+        to it between two cycles, a trial of any other task never sees it."""
+        self.models[task] = prepared  # stored before it is posted: the hot path reads it here
         self.stats["model_swaps"] += 1
-        self._inbox.put(("model", (ann.task, prepared)))
+        self._inbox.put(("model", task))
 
     # -- status ------------------------------------------------------------------------------
     def status_counters(self) -> dict:
         stats = dict(self.stats)
         cycles = max(stats["cycles"], 1)
         stats["cycle_us_mean"] = stats.pop("cycle_us_sum") / cycles
+        prepared = self.controller.model if self._run_trial else None
         return {**stats, "trial_id": self._trial_id, "task": self._task,
+                "assisting": {"trial_id": self._run_trial, "task": self._run_task,
+                              "model_version": prepared.version if prepared else 0},
                 "models": {t: {"version": m.version, "model_id": m.model_id} for t, m in list(self.models.items())},
                 "rejected": {k: c.snapshot() for k, c in self.counters.items()}}
 

@@ -238,7 +238,8 @@ class ForceCommand:
     hold_s: float = 0.008
 
     KIND: ClassVar[str] = "command"
-    MAX_BYTES: ClassVar[int] = 512
+    # two ids of up to 128 characters, each up to 4 bytes in UTF-8, plus the fixed fields
+    MAX_BYTES: ClassVar[int] = 1280
     LENGTH: ClassVar[int] = 13
 
     def _to_wire(self) -> bytes:

@@ -1,4 +1,9 @@
-"""Codec cost of the 1 kHz messages, measured beside a bare msgpack baseline (ratio only)."""
+"""Codec cost of the 1 kHz messages, measured beside a bare msgpack baseline.
+
+The figures are printed, never asserted against a clock: an absolute bound, or even a ratio of
+two timings, is a statement about the host's load, not about the code. What is asserted is what
+the measured calls did (each hot-path encoder produced what the decoder accepts and gives back).
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,8 @@ import time
 import msgpack
 
 from wire import ForceCommand, HapticState, decode, encode_command, encode_state
+
+SENDER = 2**63 - 1
 
 
 def _per_call_us(fn, n=3000):
@@ -19,20 +26,31 @@ def _per_call_us(fn, n=3000):
     return best
 
 
-def test_state_and_command_codecs_stay_cheap(capsys):
+def _command() -> bytes:
+    v = [0.1, 0.2, 0.3]
+    return encode_command(1, 2, 3, v, 0, 1, "hd2-1", 7, "door", SENDER, 0.008)
+
+
+def test_state_and_command_codecs_measured_beside_a_bare_unpack(capsys):
     v = [0.1, 0.2, 0.3]
     payload = encode_state(1, 2, 0.5, 3, 0.1, v, v, v, v, v, v, 0)
-    cmd = encode_command(1, 2, 3, v, 0, 1)
-    baseline = _per_call_us(lambda: msgpack.unpackb(payload, use_list=False))
+    cmd = _command()
     figures = {
         "encode_state": _per_call_us(lambda: encode_state(1, 2, 0.5, 3, 0.1, v, v, v, v, v, v, 0)),
         "decode_state": _per_call_us(lambda: decode(payload, HapticState)),
-        "encode_command": _per_call_us(lambda: encode_command(1, 2, 3, v, 0, 1)),
+        "encode_command": _per_call_us(_command),
         "decode_command": _per_call_us(lambda: decode(cmd, ForceCommand)),
-        "bare_unpack_state": baseline,
+        "bare_unpack_state": _per_call_us(lambda: msgpack.unpackb(payload, use_list=False)),
+        "bare_unpack_command": _per_call_us(lambda: msgpack.unpackb(cmd, use_list=False)),
     }
     with capsys.disabled():
-        print("\ncodec µs:", {k: round(x, 2) for k, x in figures.items()})
-    # validation may cost a few bare unpacks, never orders of magnitude (generous bound).
-    assert figures["decode_state"] < 25 * baseline
-    assert figures["decode_state"] < 200.0
+        ratios = {k: round(figures[f"decode_{k}"] / figures[f"bare_unpack_{k}"], 1) for k in ("state", "command")}
+        print("\ncodec µs:", {k: round(x, 2) for k, x in figures.items()}, "decode / bare unpack:", ratios,
+              f"bytes: state {len(payload)}, command {len(cmd)}")
+    # What was timed is what the loops run: valid messages, decoded to what was encoded.
+    state = decode(payload, HapticState)
+    assert (state.seq, state.trial_id, state.position_m) == (1, 3, tuple(v))
+    command = decode(cmd, ForceCommand)
+    assert (command.device_id, command.trial_id, command.task, command.sender, command.hold_s,
+            command.model_version, command.force_n) == ("hd2-1", 7, "door", SENDER, 0.008, 1, tuple(v))
+    assert len(cmd) <= ForceCommand.MAX_BYTES and len(payload) <= HapticState.MAX_BYTES

@@ -48,7 +48,8 @@ def state(**kw) -> HapticState:
 SAMPLES = [
     state(),
     ForceCommand(seq=9, stamp_ns=123, state_seq=7, force_n=V, flags=int(CommandFlags.SATURATED),
-                 model_version=4),
+                 model_version=4, device_id="hd2-1", trial_id=3, task="door", sender=2**63 - 1,
+                 hold_s=0.008),
     SessionEvent(seq=1, stamp_ns=2, event="trial_ended", session_id="s-1", trial_id=3,
                  task="door", person="patient_a", phase="reproduction", assist=True,
                  metrics={"success": True, "rms_n": 1.5, "path": [1, 2.5]},
@@ -105,7 +106,38 @@ def test_hot_path_encoders_match_dataclass_encoding():
                         s.flags) == encode(s)  # fmt: skip
     c = SAMPLES[1]
     assert encode_command(c.seq, c.stamp_ns, c.state_seq, list(c.force_n), c.flags,
-                          c.model_version) == encode(c)  # fmt: skip
+                          c.model_version, c.device_id, c.trial_id, c.task, c.sender,
+                          c.hold_s) == encode(c)  # fmt: skip
+
+
+def test_command_layout_is_the_documented_13_items():
+    c = SAMPLES[1]
+    assert msgpack.unpackb(encode(c)) == [
+        1, "command", c.seq, c.stamp_ns, c.sender, c.device_id, c.trial_id, c.task, c.state_seq,
+        list(c.force_n), c.flags, c.model_version, c.hold_s]  # fmt: skip
+
+
+def test_command_fields_round_trip_at_their_limits():
+    """The largest values every field takes (uint64, 128-character ids, hold_s = 1 s) fit."""
+    top = 2**64 - 1
+    c = ForceCommand(seq=top, stamp_ns=top, state_seq=top, force_n=(1e308, -1e308, 5e-324),
+                     flags=top, model_version=top, device_id="d" * 128, trial_id=top,
+                     task="t" * 128, sender=top, hold_s=1.0)  # fmt: skip
+    payload = encode(c)
+    assert len(payload) <= ForceCommand.MAX_BYTES
+    assert decode(payload, ForceCommand) == c
+    smallest = ForceCommand(seq=0, stamp_ns=0, state_seq=0, force_n=(0.0, 0.0, 0.0),
+                            hold_s=5e-324)  # fmt: skip
+    assert decode(encode(smallest), ForceCommand) == smallest  # empty ids, trial 0: any positive hold
+
+
+def test_command_with_valid_non_ascii_ids_of_128_characters_is_accepted():
+    from wire.keys import validate_id
+
+    device_id, task = validate_id("é" * 128), "é" * 128  # a valid key chunk; task within 128
+    c = ForceCommand(seq=1, stamp_ns=2, state_seq=3, force_n=V, device_id=device_id, trial_id=4,
+                     task=task, sender=5, hold_s=0.008)  # fmt: skip
+    assert decode(encode(c), ForceCommand) == c
 
 
 def test_numpy_vectors_are_encoded_as_floats():
@@ -115,9 +147,10 @@ def test_numpy_vectors_are_encoded_as_floats():
 
 
 def test_ints_in_float_fields_are_accepted_as_floats():
-    raw = msgpack.packb([1, "command", 1, 2, 3, [0, 1, 2], 0, 0])
+    raw = msgpack.packb([1, "command", 1, 2, 9, "hd2-1", 4, "door", 3, [0, 1, 2], 0, 0, 1])
     msg = decode(raw, ForceCommand)
     assert msg.force_n == (0.0, 1.0, 2.0) and all(type(x) is float for x in msg.force_n)
+    assert msg.hold_s == 1.0 and type(msg.hold_s) is float
 
 
 # --- malformed fixed-layout payloads ------------------------------------------------------
@@ -130,11 +163,20 @@ def _state_list(**overrides):
     return msgpack.packb(lst)
 
 
+# [1, "command", seq, stamp_ns, sender, device_id, trial_id, task, state_seq, force_n[3], flags,
+#  model_version, hold_s]: i4 sender, i5 device_id, i6 trial_id, i7 task, i8 state_seq, i9 force,
+#  i10 flags, i11 model_version, i12 hold_s
 def _command_list(**overrides):
-    lst = [1, "command", 1, 2, 3, [0.0, 0.0, 0.0], 0, 0]
+    lst = [1, "command", 1, 2, 9, "hd2-1", 4, "door", 3, [0.0, 0.0, 0.0], 0, 0, 0.008]
     for idx, value in overrides.items():
         lst[int(idx[1:])] = value
-    return msgpack.packb(lst)
+    return msgpack.packb(lst, use_bin_type=True)
+
+
+def test_the_command_list_helper_is_a_valid_command():
+    assert decode(_command_list(), ForceCommand) == ForceCommand(
+        seq=1, stamp_ns=2, state_seq=3, force_n=(0.0, 0.0, 0.0), flags=0, model_version=0,
+        device_id="hd2-1", trial_id=4, task="door", sender=9, hold_s=0.008)  # fmt: skip
 
 
 MALFORMED = [
@@ -178,15 +220,53 @@ def test_malformed_state_rejected_with_reason(payload, reason):
 
 COMMAND_MALFORMED = [
     ("state sent as command", encode(SAMPLES[0]), "wrong_kind"),
-    ("NaN force", _command_list(i5=[math.nan, 0.0, 0.0]), "non_finite"),
-    ("inf force", _command_list(i5=[0.0, 0.0, math.inf]), "non_finite"),
-    ("str force", _command_list(i5="force"), "wrong_type"),
-    ("bool force", _command_list(i5=[False, 0.0, 0.0]), "wrong_type"),
-    ("short force", _command_list(i5=[1.0]), "wrong_length"),
-    ("str state_seq", _command_list(i4="3"), "wrong_type"),
+    ("NaN force", _command_list(i9=[math.nan, 0.0, 0.0]), "non_finite"),
+    ("inf force", _command_list(i9=[0.0, 0.0, math.inf]), "non_finite"),
+    ("str force", _command_list(i9="force"), "wrong_type"),
+    ("bool force", _command_list(i9=[False, 0.0, 0.0]), "wrong_type"),
+    ("short force", _command_list(i9=[1.0]), "wrong_length"),
+    ("str state_seq", _command_list(i8="3"), "wrong_type"),
     ("unknown version", _command_list(i0=2), "unknown_version"),
-    ("oversized", b"\x00" * 300, "oversized"),
+    ("oversized", b"\x00" * 600, "oversized"),
     ("random bytes", bytes(range(256))[:200], "malformed"),
+    ("old 8-item layout", msgpack.packb([1, "command", 1, 2, 3, [0.0, 0.0, 0.0], 0, 0]), "wrong_length"),
+    ("12 items (no hold_s)", msgpack.packb(msgpack.unpackb(_command_list())[:-1]), "wrong_length"),
+    ("14 items", msgpack.packb(msgpack.unpackb(_command_list()) + [0]), "wrong_length"),
+    # sender: a uint64
+    ("str sender", _command_list(i4="9"), "wrong_type"),
+    ("bool sender", _command_list(i4=True), "wrong_type"),
+    ("float sender", _command_list(i4=9.0), "wrong_type"),
+    ("None sender", _command_list(i4=None), "wrong_type"),
+    ("negative sender", _command_list(i4=-1), "invalid_value"),
+    # device_id, task: str of at most 128 characters
+    ("int device_id", _command_list(i5=1), "wrong_type"),
+    ("None device_id", _command_list(i5=None), "wrong_type"),
+    ("bin device_id", _command_list(i5=b"hd2-1"), "wrong_type"),
+    ("array device_id", _command_list(i5=["hd2-1"]), "wrong_type"),
+    ("device_id of 129 characters", _command_list(i5="d" * 129), "invalid_value"),
+    ("int task", _command_list(i7=2), "wrong_type"),
+    ("bool task", _command_list(i7=False), "wrong_type"),
+    ("bin task", _command_list(i7=b"door"), "wrong_type"),
+    ("map task", _command_list(i7={"task": "door"}), "wrong_type"),
+    ("task of 129 characters", _command_list(i7="t" * 129), "invalid_value"),
+    # trial_id: a uint64
+    ("str trial_id", _command_list(i6="4"), "wrong_type"),
+    ("bool trial_id", _command_list(i6=True), "wrong_type"),
+    ("float trial_id", _command_list(i6=4.0), "wrong_type"),
+    ("negative trial_id", _command_list(i6=-4), "invalid_value"),
+    # hold_s: a finite float in (0, 1]
+    ("NaN hold_s", _command_list(i12=math.nan), "non_finite"),
+    ("inf hold_s", _command_list(i12=math.inf), "non_finite"),
+    ("-inf hold_s", _command_list(i12=-math.inf), "non_finite"),
+    ("zero hold_s", _command_list(i12=0.0), "invalid_value"),
+    ("int zero hold_s", _command_list(i12=0), "invalid_value"),
+    ("-0.0 hold_s", _command_list(i12=-0.0), "invalid_value"),
+    ("negative hold_s", _command_list(i12=-0.008), "invalid_value"),
+    ("hold_s just over 1 s", _command_list(i12=1.0000001), "invalid_value"),
+    ("hold_s of 2 s", _command_list(i12=2), "invalid_value"),
+    ("str hold_s", _command_list(i12="0.008"), "wrong_type"),
+    ("bool hold_s", _command_list(i12=True), "wrong_type"),
+    ("None hold_s", _command_list(i12=None), "wrong_type"),
 ]  # fmt: skip
 
 
@@ -276,7 +356,7 @@ def test_decode_counters_count_by_reason_and_never_raise():
     assert counters.try_decode(encode(SAMPLES[1]), ForceCommand) == SAMPLES[1]
     assert counters.try_decode(b"junk\xc1", ForceCommand) is None
     assert counters.try_decode(encode(SAMPLES[0]), ForceCommand) is None
-    assert counters.try_decode(_command_list(i5=[math.nan, 0.0, 0.0]), ForceCommand) is None
+    assert counters.try_decode(_command_list(i9=[math.nan, 0.0, 0.0]), ForceCommand) is None
     assert counters.try_decode(12345, ForceCommand) is None  # not even bytes
     assert counters.accepted == 1
     assert counters.snapshot() == {"malformed": 2, "wrong_kind": 1, "non_finite": 1}

@@ -4,7 +4,14 @@ One topology per module (starting the processes is most of the cost): a learner 
 holds a promoted door model, a simulated gateway, an assist, and a probe session in the test
 that records every state, command and status. The tests leave the topology as they found it
 (a killed assist is restarted by the next test that needs it); the assist-killing test runs
-last. Bounds are generous — the host is shared — and the measured figures are printed.
+last.
+
+The tests assert behaviour, never speed: which commands were sent, what they name, which model
+computed them, in what order, what the device applied. Rates, intervals and latencies on the
+host's clock are measured and printed, not asserted (the host is shared; a busy core is not a
+defect). Waits have generous timeouts: one that expires means the behaviour never happened.
+The one timing claim asserted is the device's own safety budget — assist at zero within 20 ms
+of the last command — measured in device time from the device's states.
 """
 
 from __future__ import annotations
@@ -21,8 +28,8 @@ from gateway.safety import SafetyLimits
 from rehab.processes import ProcessGroup
 from tests.integration.conftest import ROOT, Router, ServiceProcess, wait_for
 from wire import (
-    CommandFlags, DecodeCounters, DeviceStatus, ForceCommand, HapticState, Keys, ModelAnnouncement,
-    ModelBlob, ServiceStatus, StateFlags, encode,
+    CommandFlags, DecodeCounters, DeviceStatus, ForceCommand, Keys, ModelAnnouncement, ModelBlob,
+    ServiceStatus, StateBatch, StateFlags, encode,
 )  # fmt: skip
 from wire import qos
 from wire.network import NetworkSettings
@@ -56,18 +63,23 @@ def door_package(seed: int):
 class Probe:
     """Records states, commands (with arrival time) and statuses of one device.
 
-    The 1 kHz callbacks only keep the raw bytes (the host is shared: the probe must not be what
-    slows the loop down); they are decoded, once, when a test reads them.
+    The state and command callbacks only keep the raw bytes (the host is shared: the probe must
+    not be what slows the loop down); they are decoded, once, when a test reads them. A state
+    message (:class:`wire.StateBatch`) carries every 1 kHz sample since the previous one; the
+    probe keeps one decoded list of samples per message (empty for junk), so a message count
+    (``n_states()``) is an index into them.
     """
 
     def __init__(self, session, keys: Keys = KEYS):
         self.lock = threading.Lock()
         self._raw_states: list[bytes] = []
         self._raw_commands: list[tuple[int, bytes]] = []
-        # decoded: (seq, device_time_s, stamp_ns, trial_id, assist_force_n, flags)
-        self._states: list[tuple] = []
+        # decoded, per message: [(seq, device_time_s, stamp_ns, trial_id, assist_force_n, flags)]
+        self._states: list[list[tuple]] = []
         self.state_stamp: dict[int, int] = {}
-        # decoded: (arrival_ns, seq, state_seq, force_x, flags, model_version)
+        self.state_trial: dict[int, int] = {}
+        # decoded: (arrival_ns, seq, state_seq, force_x, flags, model_version, trial_id, task,
+        #           sender, force_n)
         self._commands: list[tuple] = []
         self.device_status: list[DeviceStatus] = []
         self.assist_status: list[ServiceStatus] = []
@@ -99,23 +111,29 @@ class Probe:
         """Decode what arrived since the last read (call with the lock held)."""
         n = len(self._raw_states)
         for raw in self._raw_states[len(self._states):n]:
-            st = self.counters.try_decode(raw, HapticState)
-            if st is None:  # keep indices aligned; garbage tests put junk on the state key
-                self._states.append((0, 0.0, 0, 0, ZERO3, 0))
-                continue
-            self._states.append((st.seq, st.device_time_s, st.stamp_ns, st.trial_id, st.assist_force_n, st.flags))
-            self.state_stamp[st.seq] = st.stamp_ns
+            self._states.append(self._samples(raw))  # junk (garbage tests put some): []
+            for st in self._states[-1]:
+                self.state_stamp[st[0]] = st[2]
+                self.state_trial[st[0]] = st[3]
         n = len(self._raw_commands)
         for arrival, raw in self._raw_commands[len(self._commands):n]:
             c = self.counters.try_decode(raw, ForceCommand)
-            self._commands.append((arrival, c.seq, c.state_seq, c.force_n[0], c.flags, c.model_version)
-                                  if c is not None else (arrival, 0, 0, 0.0, 0, -1))
+            self._commands.append((arrival, c.seq, c.state_seq, c.force_n[0], c.flags, c.model_version,
+                                   c.trial_id, c.task, c.sender, c.force_n)
+                                  if c is not None else (arrival, 0, 0, 0.0, 0, -1, 0, "", 0, ZERO3))
+
+    def _samples(self, raw: bytes) -> list[tuple]:
+        batch = self.counters.try_decode(raw, StateBatch)
+        if batch is None:
+            return []
+        return [(st.seq, st.device_time_s, st.stamp_ns, st.trial_id, st.assist_force_n, st.flags)
+                for st in batch.states()]
 
     @property
     def states(self) -> list[tuple]:
         with self.lock:
             self._sync()
-            return self._states
+            return [st for message in self._states for st in message]
 
     @property
     def commands(self) -> list[tuple]:
@@ -134,19 +152,23 @@ class Probe:
             self._sync()
             return [c for c in self._commands[index:] if c[5] >= 0]
 
+    def trial_commands(self, trial_id: int, index: int = 0) -> list[tuple]:
+        """The commands (since ``index``) that name ``trial_id``, in the order of their seq."""
+        return sorted((c for c in self.commands_since(index) if c[6] == trial_id), key=lambda c: c[1])
+
     def states_since(self, index: int) -> list[tuple]:
+        """The samples of the state messages since message ``index``."""
         with self.lock:
             self._sync()
-            return [s for s in self._states[index:] if s[0] > 0]
+            return [st for message in self._states[index:] for st in message]
 
     def last_state(self):
+        """The newest sample (of the newest message), or None."""
         with self.lock:
             if not self._raw_states:
                 return None
-            st = self.counters.try_decode(self._raw_states[-1], HapticState)
-        if st is None:
-            return None
-        return (st.seq, st.device_time_s, st.stamp_ns, st.trial_id, st.assist_force_n, st.flags)
+            samples = self._samples(self._raw_states[-1])
+        return samples[-1] if samples else None
 
     def assist_counters(self) -> dict | None:
         return self.assist_status[-1].counters if self.assist_status else None
@@ -155,6 +177,31 @@ class Probe:
         """The assist's counters from a status published after ``after_ns`` (its clock = ours)."""
         s = self.assist_status[-1] if self.assist_status else None
         return s.counters if s is not None and s.stamp_ns > after_ns else None
+
+    def fresh_device_status(self, after_ns: int) -> DeviceStatus | None:
+        """The gateway's status published after ``after_ns`` (its clock = ours)."""
+        s = self.device_status[-1] if self.device_status else None
+        return s if s is not None and s.stamp_ns > after_ns else None
+
+
+#: Why the gateway refuses a command that does not belong to its running trial, or comes from a
+#: sender other than the active one (DeviceStatus.rejections["loop"]).
+REFUSED_AS_MISADDRESSED = ("wrong_device", "wrong_trial", "wrong_task", "foreign_sender", "non_finite")
+
+
+def refusals(status: DeviceStatus) -> dict[str, int]:
+    loop = status.rejections.get("loop", {})
+    return {reason: loop.get(reason, 0) for reason in REFUSED_AS_MISADDRESSED}
+
+
+def wait_device_status(probe: Probe) -> DeviceStatus:
+    now = time.time_ns()
+    return wait_for(lambda: probe.fresh_device_status(now), 15, 0.05, "a fresh device status")
+
+
+def wait_assist_counters(probe: Probe) -> dict:
+    now = time.time_ns()
+    return wait_for(lambda: probe.fresh_assist_counters(now), 15, 0.05, "a fresh assist status")
 
 
 @dataclass
@@ -197,7 +244,7 @@ def start_assisted_trial(topo: Topology, duration_s: float = 30.0) -> int:
         "task": "door", "person": "patient-1", "phase": "reproduction", "assist": True, "seed": 1,
         "duration_s": duration_s, "end_on_success": False, "session_id": "s-assist-loop"})  # fmt: skip
     trial_id = reply["trial_id"]
-    wait_for(lambda: (s := topo.probe.last_state()) and s[3] == trial_id and s[4][0] != 0.0, 15, 0.01,
+    wait_for(lambda: (s := topo.probe.last_state()) and s[3] == trial_id and s[4][0] != 0.0, 60, 0.01,
              "a non-zero applied assist force in the trial")  # fmt: skip
     return trial_id
 
@@ -239,40 +286,90 @@ def topo(tmp_path_factory):
 
 
 # -- (a) the loop ----------------------------------------------------------------------------
-def test_loop_runs_at_1khz_and_answers_recent_states(topo):
+def test_the_loop_answers_the_trials_states_with_commands_the_gateway_takes(topo):
     topo.ensure_assist()
     probe = topo.probe
     trial_id = start_assisted_trial(topo)
-    i0, t0 = probe.n_commands(), time.monotonic()
-    s0 = probe.n_states()
-    wait_for(lambda: time.monotonic() - t0 > 2.0, 5, 0.05, "2 s of traffic")
-    cmds = probe.commands_since(i0)
+    baseline = refusals(wait_device_status(probe))
+    i0, s0, t0 = probe.n_commands(), probe.n_states(), time.monotonic()
+    wait_for(lambda: len(probe.trial_commands(trial_id, i0)) >= 1000, 60, 0.05, "1000 commands in the trial")
     elapsed = time.monotonic() - t0
-    states = probe.states_since(s0)
-    rate = len(cmds) / elapsed
-    state_rate = len(states) / elapsed
-    # How old is the state each command answers, when the command arrives (same host clock)?
+    cmds = probe.trial_commands(trial_id, i0)
+    states = [s for s in probe.states_since(s0) if s[3] == trial_id]
+    status = wait_device_status(probe)
+    counters = wait_assist_counters(probe)
+
+    # Measured, printed, not asserted: rates and ages on this host's clock.
     stamps = probe.state_stamp
-    ages_ms = np.array([(a - stamps[ss]) / 1e6 for a, _, ss, *_ in cmds if ss in stamps])
-    answered = len(ages_ms) / max(len(cmds), 1)
-    in_trial = [c for c in cmds if c[5] == 1]
-    nonzero = [s for s in states if s[3] == trial_id and s[4][0] != 0.0]
-    counters = wait_for(probe.assist_counters, 5, 0.05, "an assist status")
-    print(f"\ncommands {rate:.0f}/s, states {state_rate:.0f}/s; state age at command arrival: "
-          f"p50 {np.median(ages_ms):.2f} ms, p99 {np.percentile(ages_ms, 99):.2f} ms, "
-          f"within 1 ms {np.mean(ages_ms <= 1.0):.1%}; answered states seen by the probe {answered:.1%}; "
-          f"assist cycle mean {counters['cycle_us_mean']:.0f} µs, max {counters['cycle_us_max']:.0f} µs")
-    # Generous: on a loaded 2-core host the assist skips states that reach it too late to matter.
-    assert state_rate > 800, f"the gateway published only {state_rate:.0f} states/s"
-    assert rate > 600, f"only {rate:.0f} commands/s"
-    assert answered > 0.9
-    # Generous (a shared host): the device ignores commands answering states > 20 samples old.
-    assert np.median(ages_ms) < 30.0, "commands answer states that are too old"
-    assert len(in_trial) > 0.9 * len(cmds), "commands should carry model version 1"
-    assert not any(c[4] & CommandFlags.NO_MODEL for c in in_trial)
-    assert len(nonzero) > 0.5 * len(states), "the applied assist force stayed zero in an assisted trial"
-    assert counters["cycles"] > 1000 and counters["models"]["door"]["version"] == 1
+    ages_ms = np.array([(c[0] - stamps[c[2]]) / 1e6 for c in cmds if c[2] in stamps])
+    print(f"\ncommands {len(cmds) / elapsed:.0f}/s, states {len(states) / elapsed:.0f}/s; state age at "
+          f"command arrival: p50 {np.median(ages_ms):.2f} ms, p99 {np.percentile(ages_ms, 99):.2f} ms; "
+          f"commands answering states the probe saw {len(ages_ms) / len(cmds):.1%}; assist cycle mean "
+          f"{counters['cycle_us_mean']:.0f} µs, max {counters['cycle_us_max']:.0f} µs, late states "
+          f"skipped {counters['late_states_skipped']}")  # fmt: skip
+
+    # Every command is the door model's answer to a state of this trial, named for it ...
+    assert all(c[5] >= 1 and not c[4] & CommandFlags.NO_MODEL for c in cmds)
+    assert {c[7] for c in cmds} == {"door"} and len({c[8] for c in cmds}) == 1, "one sender, the door task"
+    answered = [c for c in cmds if c[2] in probe.state_trial]
+    assert answered and all(probe.state_trial[c[2]] == trial_id for c in answered)
+    # ... at most one per state message (answering its newest sample), in the order of the
+    # samples (the assist never answers one twice, or out of order), ...
+    state_seqs = [c[2] for c in cmds]
+    assert all(b > a for a, b in zip(state_seqs, state_seqs[1:])), "commands answer states in order"
+    # ... and the gateway took them: none refused as misaddressed, and the assist was applied.
+    assert refusals(status) == baseline, f"commands refused: {refusals(status)} (before {baseline})"
+    assert any(s[4][0] != 0.0 for s in states), "the applied assist force stayed zero in an assisted trial"
+    assert counters["assisting"]["trial_id"] == trial_id and counters["assisting"]["task"] == "door"
+    assert counters["assisting"]["model_version"] == counters["models"]["door"]["version"] >= 1
     control(topo.session, "stop_trial")
+    topo.check_alive()
+
+
+# -- (a') a model per task -------------------------------------------------------------------
+def test_a_trial_of_a_task_without_a_model_gets_no_assistance_right_after_one_with_a_model(topo):
+    """The hazard: an assisted cake trial right after an assisted door trial, with no cake model,
+    used to get the door model's assistance (up to saturation), version set and no flag."""
+    topo.ensure_assist()
+    probe, session = topo.probe, topo.session
+    door_trial = start_assisted_trial(topo)  # door model: assistance applied
+    wait_for(lambda: any(c[5] >= 1 and c[3] != 0.0 for c in probe.trial_commands(door_trial, -500)), 30, 0.02,
+             "model-backed door commands")  # fmt: skip
+    door_version = wait_assist_counters(probe)["models"]["door"]["version"]
+    control(session, "stop_trial")
+    i0, s0 = probe.n_commands(), probe.n_states()
+    cake_trial = control(session, "start_trial", {
+        "task": "cake", "person": "patient-1", "phase": "reproduction", "assist": True, "seed": 1,
+        "duration_s": 60.0, "end_on_success": False, "session_id": "s-assist-loop"})["trial_id"]  # fmt: skip
+    wait_for(lambda: len(probe.trial_commands(cake_trial, i0)) >= 500, 60, 0.02, "500 commands in the cake trial")
+    mid = refusals(wait_device_status(probe))
+    i1 = probe.n_commands()
+    wait_for(lambda: len(probe.trial_commands(cake_trial, i1)) >= 500, 60, 0.02, "500 more commands")
+    counters = wait_assist_counters(probe)
+    status = wait_device_status(probe)
+    cmds = probe.trial_commands(cake_trial, i0)
+    states = [s for s in probe.states_since(s0) if s[3] == cake_trial]
+    print(f"\ncake trial {cake_trial}: {len(cmds)} commands, {len(states)} states; assisting "
+          f"{counters['assisting']}; models held {sorted(counters['models'])}")
+
+    # Every command answering the cake trial: zero force, NO_MODEL, model version 0, named for it.
+    assert all(c[9] == ZERO3 for c in cmds), [c for c in cmds if c[9] != ZERO3][:3]
+    assert all(c[4] & CommandFlags.NO_MODEL and c[5] == 0 for c in cmds), \
+        [c for c in cmds if not c[4] & CommandFlags.NO_MODEL or c[5] != 0][:3]  # fmt: skip
+    assert all(c[7] == "cake" for c in cmds)
+    # The device applied no assistance in the whole trial ...
+    assert states and all(s[4] == ZERO3 for s in states), [s for s in states if s[4] != ZERO3][:3]
+    # ... while it took these commands (they name its trial and its task), not refusing them.
+    assert refusals(status) == mid, f"commands refused: {refusals(status)} (before {mid})"
+    assert counters["assisting"] == {"trial_id": cake_trial, "task": "cake", "model_version": 0}
+    assert "cake" not in counters["models"] and counters["models"]["door"]["version"] == door_version
+    control(session, "stop_trial")
+
+    # and the next door trial is assisted by the door model again
+    door_again = start_assisted_trial(topo)
+    wait_for(lambda: any(c[5] == door_version for c in probe.trial_commands(door_again, -500)), 30, 0.02,
+             "door commands with the door model")  # fmt: skip
+    control(session, "stop_trial")
     topo.check_alive()
 
 
@@ -314,16 +411,18 @@ def test_garbage_on_every_assist_key_is_counted_and_harmless(topo):
                 and grown["model"] >= 2 * len(junk) and grown["performance"] >= len(junk))
         return (c, grown) if done else None
 
-    counters, grown = wait_for(counted, 10, 0.05, "the assist to count every rejection")
+    counters, grown = wait_for(counted, 30, 0.05, "the assist to count every rejection")
     print("\nrejections grown by", grown, "\nby reason:", counters["rejected"])
     assert topo.assist.alive()
     # still closing the loop (in a trial: the assist answers states only while one runs), and
     # the performance queryable still answers a valid request
-    start_assisted_trial(topo)
+    trial_id = start_assisted_trial(topo)
     n = probe.n_commands()
-    wait_for(lambda: probe.n_commands() > n + 500, 5, 0.02, "commands still flowing")
+    wait_for(lambda: len(probe.trial_commands(trial_id, n)) >= 500, 60, 0.02, "500 commands in the trial")
+    assert all(c[5] >= 1 and not c[4] & CommandFlags.NO_MODEL for c in probe.trial_commands(trial_id, n))
     replies = list(session.get(perf_key, payload=make_request("performance"), timeout=2.0))
     assert all(r.ok is not None for r in replies)
+    control(session, "stop_trial")
     topo.check_alive()
 
 
@@ -331,15 +430,21 @@ def test_an_assist_restarted_mid_trial_joins_the_running_trial(topo):
     topo.ensure_assist()
     probe = topo.probe
     trial_id = start_assisted_trial(topo, duration_s=60.0)
+    old_senders = {c[8] for c in probe.trial_commands(trial_id)}
     topo.group.kill(topo.assist.name)
-    wait_for(lambda: (s := probe.last_state()) and s[4] == ZERO3, 5, 0.01, "the watchdog to zero the assist")
+    wait_for(lambda: (s := probe.last_state()) and s[4] == ZERO3, 15, 0.01, "the watchdog to zero the assist")
     i0 = probe.n_commands()
     topo.start_assist()  # it never sees this trial's start event
     # It asks the device what the running trial is, takes the door model and assists again.
-    wait_for(lambda: any(c[5] >= 1 for c in probe.commands_since(i0)), 60, 0.05,
+    wait_for(lambda: any(c[5] >= 1 for c in probe.trial_commands(trial_id, i0)), 60, 0.05,
              "commands computed with a model from the restarted assist")
-    wait_for(lambda: (s := probe.last_state()) and s[3] == trial_id and s[4][0] != 0.0, 15, 0.01,
+    wait_for(lambda: (s := probe.last_state()) and s[3] == trial_id and s[4][0] != 0.0, 30, 0.01,
              "assistance applied again in the same trial")
+    new = probe.trial_commands(trial_id, i0)
+    assert len(old_senders) == 1 and not {c[8] for c in new} & old_senders, "a restarted assist is a new sender"
+    assert all(c[7] == "door" for c in new)
+    # Before it knew the trial's task it sent nothing for it; once it did, the door model only.
+    assert all(c[5] >= 1 and not c[4] & CommandFlags.NO_MODEL for c in new)
     control(topo.session, "stop_trial")
     topo.check_alive()
 
@@ -350,41 +455,46 @@ def test_new_model_version_swaps_between_cycles_and_a_bad_one_is_refused(topo):
 
     topo.ensure_assist()
     probe, session = topo.probe, topo.session
-    start_assisted_trial(topo)
-    wait_for(lambda: (c := probe.commands_since(-1)) and c[0][5] == 1, 10, 0.01, "commands from version 1")
+    trial_id = start_assisted_trial(topo)
+    wait_for(lambda: (c := probe.trial_commands(trial_id)) and c[-1][5] == 1, 30, 0.01, "commands from version 1")
+    before = wait_assist_counters(probe)  # after the trial's first model-backed commands
     registry = ModelRegistry(topo.data_dir / "models")
     v2 = registry.add(topo.packages[1], metadata=topo.packages[1].metadata)
-    i0 = probe.n_commands()
-    trips0 = probe.device_status[-1].watchdog_trips
+    trips0 = wait_device_status(probe).watchdog_trips
     promoted = call(session, KEYS.learner_control, "promote", {"task": "door", "version_id": v2.version_id}, 10.0)
     assert promoted["version"] == 2
-    wait_for(lambda: any(c[5] == 2 for c in probe.commands_since(i0)), 15, 0.01, "commands from version 2")
-    wait_for(lambda: len(probe.commands_since(i0)) > 0 and
-             sum(c[5] == 2 for c in probe.commands_since(i0)) > 300, 10, 0.01, "300 commands after the swap")
-    cmds = probe.commands_since(i0)
-    first_v2 = next(i for i, c in enumerate(cmds) if c[5] == 2)
-    assert cmds[first_v2][4] & CommandFlags.MODEL_SWAPPED, "the first v2 command should say so"
-    assert all(c[5] == 1 for c in cmds[:first_v2]) and all(c[5] == 2 for c in cmds[first_v2:])
-    window = cmds[max(0, first_v2 - 200): first_v2 + 200]
-    seqs = np.array([c[1] for c in window])
-    state_seqs = np.array([c[2] for c in window])
-    arrivals_ms = np.array([c[0] for c in window]) / 1e6
-    gaps = np.diff(arrivals_ms)
-    missing = int(np.sum(np.diff(seqs) - 1))  # commands the assist sent that the probe did not get
-    state_gaps = int(np.sum(np.diff(state_seqs) - 1))  # states without a command (either way)
-    k = first_v2 - max(0, first_v2 - 200)  # the first v2 command's index in the window
-    swap_gap = float(np.max(gaps[max(0, k - 10): k + 10]))  # command intervals right at the swap
-    trips = wait_for(lambda: probe.device_status[-1], 5, 0.05, "a device status").watchdog_trips - trips0
-    print(f"\naround the swap (±200 commands): largest command interval {gaps.max():.2f} ms "
-          f"(at the swap ±10: {swap_gap:.2f} ms), commands missed by the probe {missing}, "
-          f"states unanswered {state_gaps}, gateway watchdog trips during the swap {trips}")
-    print(f"at the swap: command seq step {window[k][1] - window[k - 1][1]}, "
-          f"state_seq step {window[k][2] - window[k - 1][2]}")
-    assert swap_gap < 20.0, "the swap stalled the command stream"
-    span_s = (arrivals_ms[-1] - arrivals_ms[0]) / 1e3
-    assert len(window) / span_s > 500, f"{len(window) / span_s:.0f} commands/s across the swap"
+    wait_for(lambda: sum(c[5] == 2 for c in probe.trial_commands(trial_id)) >= 300, 60, 0.01,
+             "300 commands of version 2")
+    after = wait_assist_counters(probe)
+    cmds = probe.trial_commands(trial_id)  # every command of this trial the probe got, by seq
 
-    # An announcement of a version whose blob does not decode: refused, v2 kept.
+    versions = [c[5] for c in cmds]
+    first_v2 = versions.index(2)
+    # By seq: version 1 up to the swap, version 2 from it on — nothing else, nothing mixed.
+    assert first_v2 > 0 and versions == [1] * first_v2 + [2] * (len(cmds) - first_v2)
+    assert not any(c[4] & CommandFlags.NO_MODEL for c in cmds)
+    # The first command of version 2 says so, and no other does.
+    swapped = [i for i, c in enumerate(cmds) if c[4] & CommandFlags.MODEL_SWAPPED]
+    assert swapped == [first_v2], f"MODEL_SWAPPED on commands {swapped}, first v2 at {first_v2}"
+    # The assist's own account (also of commands the probe may have missed): it sent none
+    # without a model across the swap, and one model was taken.
+    assert after["commands_without_model"] == before["commands_without_model"]
+    assert after["model_swaps"] == before["model_swaps"] + 1
+    assert after["models"]["door"]["version"] == 2 and after["assisting"]["model_version"] == 2
+
+    last_v1, v2_first = cmds[first_v2 - 1], cmds[first_v2]
+    window = cmds[max(0, first_v2 - 200): first_v2 + 200]
+    gaps_ms = np.diff(np.array([c[0] for c in window]) / 1e6)
+    trips = wait_device_status(probe).watchdog_trips - trips0
+    print(f"\nat the swap: command seq {last_v1[1]} (v1) -> {v2_first[1]} (v2), state_seq "
+          f"{last_v1[2]} -> {v2_first[2]}; around it (±200 commands) largest arrival interval "
+          f"{gaps_ms.max():.2f} ms, commands missed by the probe "
+          f"{int(np.sum(np.diff([c[1] for c in window]) - 1))}; gateway watchdog trips {trips}")
+    # Consecutive in the assist's own numbering whenever the probe got both (it may drop one).
+    if v2_first[1] - last_v1[1] == 1:
+        assert v2_first[2] > last_v1[2], "the v2 command answers a later state"
+
+    # An announcement of a version whose blob does not decode: refused, counted, v2 kept.
     bad_id = "ab" * 32
     bad_key = KEYS.model_version("door", bad_id)
 
@@ -395,18 +505,19 @@ def test_new_model_version_swaps_between_cycles_and_a_bad_one_is_refused(topo):
 
     queryable = session.declare_queryable(bad_key, serve_bad)
     try:
-        rejected0 = probe.assist_counters()["models_rejected"]
         pub = qos.declare_publisher(session, KEYS.model_current("door"), "models")
         pub.put(encode(ModelAnnouncement(seq=99, stamp_ns=time.time_ns(), task="door", model_id=bad_id,
                                          version=3, size_bytes=15, n_components=1, created_at=time.time(),
                                          key=bad_key)))  # fmt: skip
         announced = time.time_ns()
         counters = wait_for(lambda: (c := probe.fresh_assist_counters(announced)) and
-                            c["models_rejected"] > rejected0 and c, 15, 0.05, "the bad version refused")
+                            c["models_rejected"] > after["models_rejected"] and c, 30, 0.05, "the bad version refused")
         i1 = probe.n_commands()
-        wait_for(lambda: len(probe.commands_since(i1)) > 200, 5, 0.01, "commands after the refusal")
-        assert all(c[5] == 2 for c in probe.commands_since(i1)), "the last good model must stay in use"
-        assert counters["models"]["door"]["version"] == 2
+        wait_for(lambda: len(probe.trial_commands(trial_id, i1)) >= 200, 60, 0.01, "commands after the refusal")
+        later = probe.trial_commands(trial_id, i1)
+        assert all(c[5] == 2 for c in later), "the last good model must stay in use"
+        assert not any(c[4] & (CommandFlags.MODEL_SWAPPED | CommandFlags.NO_MODEL) for c in later)
+        assert counters["models"]["door"]["version"] == 2 and counters["model_swaps"] == after["model_swaps"]
         pub.undeclare()
     finally:
         queryable.undeclare()
@@ -421,8 +532,8 @@ def test_router_restart_state_to_command_flow_resumes(topo):
     topo.ensure_assist()
     probe = topo.probe
     pids = {p.name: p.pid for p in (topo.gateway, topo.learner, topo.assist)}
-    start_assisted_trial(topo)  # the assist answers states while a trial runs
-    wait_for(lambda: probe.n_commands() > 0, 5, 0.01, "commands")
+    trial_id = start_assisted_trial(topo)  # the assist answers states while a trial runs
+    wait_for(lambda: probe.trial_commands(trial_id), 30, 0.01, "commands")
     topo.router.kill()
     killed = time.monotonic()
     last_seq = max(c[2] for c in probe.commands_since(-50))  # nothing arrives once the router is gone
@@ -431,19 +542,19 @@ def test_router_restart_state_to_command_flow_resumes(topo):
     back_wall_ns = time.time_ns()
 
     def resumed():
-        new = [c for c in probe.commands_since(-300) if c[2] > last_seq]
+        new = [c for c in probe.trial_commands(trial_id, -300) if c[2] > last_seq]
         return len(new) >= 200 and new
 
-    new = wait_for(resumed, 20, 0.01, "state->command flow after the router restart")
-    recovery_s = (new[0][0] - back_wall_ns) / 1e9
+    new = wait_for(resumed, 60, 0.01, "state->command flow after the router restart")
     print(f"\nrouter down {back - killed:.2f} s (kill + restart); first new command "
-          f"{recovery_s:.2f} s after the router listened again")
-    assert recovery_s < 10.0
+          f"{(new[0][0] - back_wall_ns) / 1e9:.2f} s after the router listened again")
+    # The same processes, the same trial, the door model's commands again.
     assert {p.name: p.pid for p in (topo.gateway, topo.learner, topo.assist)} == pids
+    assert all(c[5] >= 1 and c[7] == "door" and not c[4] & CommandFlags.NO_MODEL for c in new)
     topo.check_alive()
     # the assist's status stream is back too
-    now = time.time_ns()
-    wait_for(lambda: probe.fresh_assist_counters(now), 10, 0.05, "assist status after the restart")
+    wait_assist_counters(probe)
+    control(topo.session, "stop_trial")
 
 
 # -- (b) kill the assist (last: it leaves the assist dead) -----------------------------------
@@ -452,19 +563,16 @@ def test_killing_the_assist_trips_the_watchdog_and_zeroes_the_assist_within_20_m
     probe = topo.probe
     trial_id = start_assisted_trial(topo)
     s0 = probe.n_states()
-    wait_for(lambda: sum(s[4][0] != 0.0 for s in probe.states_since(s0)) > 300, 10, 0.01,
+    wait_for(lambda: sum(s[4][0] != 0.0 for s in probe.states_since(s0)) > 300, 60, 0.01,
              "300 states with assist applied")
-    trips0 = wait_for(lambda: probe.device_status and probe.device_status[-1], 5).watchdog_trips
+    trips0 = wait_for(lambda: probe.device_status and probe.device_status[-1], 15).watchdog_trips
     topo.group.kill(topo.assist.name)
     killed_ns = time.time_ns()
-    wait_for(lambda: (s := probe.last_state()) and s[2] > killed_ns + 300_000_000, 10, 0.01,
+    wait_for(lambda: (s := probe.last_state()) and s[2] > killed_ns + 300_000_000, 30, 0.01,
              "0.3 s of states after the kill")
-    last_cmd = max(probe.commands_since(0), key=lambda c: c[2])  # the assist is dead: these are all
+    last_cmd = max(probe.trial_commands(trial_id), key=lambda c: c[2])  # the assist is dead: these are all
     states = [s for s in probe.states_since(s0) if s[3] == trial_id]
-    stamp_of = probe.state_stamp
     by_seq = {s[0]: s for s in states}
-    last_state = by_seq[last_cmd[2]]
-    rtt_ms = (last_cmd[0] - stamp_of[last_cmd[2]]) / 1e6  # state published -> command seen (same host)
     after = [s for s in states if s[0] > last_cmd[2]]
     zero = next(s for s in after if s[4] == ZERO3)
     trip = next(s for s in after if s[5] & StateFlags.WATCHDOG_TRIPPED)
@@ -472,20 +580,24 @@ def test_killing_the_assist_trips_the_watchdog_and_zeroes_the_assist_within_20_m
     # its last command at most command_timeout before that state's cycle.
     last_fresh = [s for s in states if s[0] < zero[0] and not s[5] & StateFlags.WATCHDOG_TRIPPED][-1]
     device_side_ms = (zero[1] - last_fresh[1]) * 1e3 + SafetyLimits().command_timeout_s * 1e3
-    since_state_ms = (zero[1] - last_state[1]) * 1e3
-    since_command_ms = since_state_ms - rtt_ms
     trip_to_zero_ms = (zero[1] - trip[1]) * 1e3
     later = [s for s in after if s[0] >= zero[0]]
-    print(f"\nassist force exactly zero {since_state_ms:.1f} ms (device time) after the state the last "
-          f"command answered, ≈{since_command_ms:.1f} ms after that command arrived (its round trip "
-          f"{rtt_ms:.2f} ms); watchdog flag → zero {trip_to_zero_ms:.1f} ms; gateway side: ≤ "
-          f"{device_side_ms:.1f} ms after the last command it took")
+    last_state = by_seq.get(last_cmd[2])  # the probe may have missed it: then nothing to print
+    if last_state is not None:
+        since_state_ms = (zero[1] - last_state[1]) * 1e3
+        rtt_ms = (last_cmd[0] - last_state[2]) / 1e6  # state published -> command seen (same host)
+        print(f"\nassist force exactly zero {since_state_ms:.1f} ms (device time) after the state the "
+              f"last command answered, ≈{since_state_ms - rtt_ms:.1f} ms after that command arrived "
+              f"(its round trip {rtt_ms:.2f} ms)")
+    print(f"watchdog flag → zero {trip_to_zero_ms:.1f} ms; gateway side: ≤ {device_side_ms:.1f} ms "
+          f"(device time) after the last command it took")
     assert zero[5] & StateFlags.WATCHDOG_TRIPPED
-    # Device time, gateway side (a delayed command can reach the gateway after the probe's last).
-    assert device_side_ms <= 20.0 + 1.0  # one cycle of slack
+    # The safety budget, in device time, gateway side (a delayed command can reach the gateway
+    # after the probe's last): zero within 20 ms of the last command the gateway took.
+    assert device_side_ms <= 20.0 + 1.0 + 1e-6  # one cycle of slack (and float rounding)
     assert all(s[4] == ZERO3 for s in later), "the assist force must stay zero"
     status = wait_for(lambda: probe.device_status[-1].watchdog_trips > trips0 and probe.device_status[-1],
-                      5, 0.05, "the watchdog trip counted")
+                      15, 0.05, "the watchdog trip counted")
     assert status.watchdog_trips >= trips0 + 1
     control(topo.session, "stop_trial")
     assert topo.gateway.alive()

@@ -1,0 +1,372 @@
+"""The assist service's trial and model logic, on a stand-in session (no router, no processes).
+
+The service is built on a fake zenoh session that records what it publishes; the test drives
+it as zenoh would (``_on_state`` / ``_on_session`` callbacks) and hands it verified models the
+way its model worker does (``_accept_model``). What is asserted is the commands it publishes:
+which model computed them (``model_version``), their flags, and whom they name.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from assist.controller import AssistController, AssistFlag, PreparedModel
+from assist.service import AssistService, AssistServiceSettings
+from wire import (
+    CommandFlags, ForceCommand, Keys, SessionEvent, TrialRecord, decode, encode, encode_batch,
+)  # fmt: skip
+from wire.state_batch import ROW
+
+DEVICE = "hd2-1"
+KEYS = Keys("rehab", DEVICE)
+ZERO3 = (0.0, 0.0, 0.0)
+
+
+# -- a stand-in zenoh session ------------------------------------------------------------------
+class _Entity:
+    def undeclare(self) -> None:
+        pass
+
+
+class _Publisher(_Entity):
+    def __init__(self) -> None:
+        self.payloads: list[bytes] = []
+
+    def put(self, payload) -> None:
+        self.payloads.append(bytes(payload))
+
+
+class _Liveliness:
+    def declare_token(self, key):
+        return _Entity()
+
+    def declare_subscriber(self, key, handler, history=False):
+        return _Entity()
+
+
+class FakeSession:
+    """Just what AssistService declares and queries; ``get`` finds nothing (no learner)."""
+
+    def __init__(self) -> None:
+        self.publishers: dict[str, _Publisher] = {}
+
+    def declare_publisher(self, key, **_):
+        return self.publishers.setdefault(str(key), _Publisher())
+
+    def declare_subscriber(self, key, handler, **_):
+        return _Entity()
+
+    def declare_queryable(self, key, handler, **_):
+        return _Entity()
+
+    def liveliness(self):
+        return _Liveliness()
+
+    def get(self, key, **_):
+        return []
+
+
+class _Payload:
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+class _Sample:
+    def __init__(self, data: bytes) -> None:
+        self.payload = _Payload(data)
+
+
+# -- models ------------------------------------------------------------------------------------
+class ConstantModel:
+    """The therapist pushes ``mean`` N on every axis of the model, whatever the hand does."""
+
+    def __init__(self, q: int, mean: float) -> None:
+        self.p_ = self.q_ = q
+        self.mean = mean
+
+    def predict(self, h, t):
+        return np.full(self.p_, self.mean), np.eye(self.p_) * 0.25
+
+
+def door_model(version: int, mean: float = 4.0) -> PreparedModel:
+    return PreparedModel(ConstantModel(1, mean), axes=(0,), stiffness_n_m=200.0, damping_n_s_m=5.0,
+                         version=version, model_id=f"{version:02x}" * 8)  # fmt: skip
+
+
+def cake_model(version: int) -> PreparedModel:
+    return PreparedModel(ConstantModel(3, 2.0), axes=(0, 1, 2), stiffness_n_m=200.0, damping_n_s_m=5.0,
+                         version=version, model_id=f"c{version:x}" * 8)  # fmt: skip
+
+
+# -- driving the service -----------------------------------------------------------------------
+class Driver:
+    """Feeds one device's states and session events to a service; reads back its commands."""
+
+    def __init__(self, service: AssistService, session: FakeSession) -> None:
+        self.service = service
+        self.commands_pub = session.publishers[KEYS.command]
+        self.seq = 0  # sample number
+        self.messages = 0
+        self.event_seq = 0
+        self.trial_time = {}
+
+    def start(self, trial_id: int, task: str, assist: bool = True, **params) -> None:
+        self.event_seq += 1
+        self.trial_time[trial_id] = 0.3  # past the soft start: a model-backed command is non-zero
+        self.service._on_session(_Sample(encode(SessionEvent(
+            seq=self.event_seq, stamp_ns=time.time_ns(), event="trial_started", session_id="s-1",
+            trial_id=trial_id, task=task, person="patient-1", phase="reproduction", assist=assist,
+            params={"task": task, **params}))))  # fmt: skip
+
+    def end(self, trial_id: int, task: str) -> None:
+        self.event_seq += 1
+        self.service._on_session(_Sample(encode(SessionEvent(
+            seq=self.event_seq, stamp_ns=time.time_ns(), event="trial_ended", session_id="s-1",
+            trial_id=trial_id, task=task, person="patient-1", phase="reproduction", assist=True))))  # fmt: skip
+
+    def states(self, trial_id: int, n: int, per_message: int = 1) -> list[ForceCommand]:
+        """Send ``n`` state messages of ``trial_id``, each of ``per_message`` 1 kHz samples (the
+        hand pushes 1 N on x); the commands they got."""
+        first = len(self.commands_pub.payloads)
+        for _ in range(n):
+            rows = b""
+            for _ in range(per_message):
+                self.seq += 1
+                t = self.trial_time.get(trial_id, 0.3)
+                self.trial_time[trial_id] = t + 1e-3
+                rows += ROW.pack(self.seq, self.seq * 1e-3, t, *ZERO3, *ZERO3, *ZERO3, 1.0, 0.0, 0.0,
+                                 *ZERO3, *ZERO3, 0)  # fmt: skip
+            self.messages += 1
+            self.service._on_state(_Sample(encode_batch(self.messages, time.time_ns(), trial_id, per_message,
+                                                        rows)))  # fmt: skip
+        return [decode(p, ForceCommand) for p in self.commands_pub.payloads[first:]]
+
+
+@pytest.fixture
+def assist():
+    session = FakeSession()
+    service = AssistService(session, KEYS)
+    try:
+        yield Driver(service, session), service
+    finally:
+        service.close()
+
+
+def _assisted(cmds, version: int) -> bool:
+    return bool(cmds) and all(c.model_version == version and c.force_n[0] > 0.0
+                              and not c.flags & CommandFlags.NO_MODEL for c in cmds)
+
+
+def _unassisted(cmds) -> bool:
+    return bool(cmds) and all(c.force_n == ZERO3 and c.model_version == 0 and c.flags & CommandFlags.NO_MODEL
+                              for c in cmds)
+
+
+# -- the hazard: a trial of a task without a model, after one with a model ---------------------
+def test_a_trial_of_a_task_without_a_model_gets_no_assistance_after_a_trial_of_one_with(assist):
+    drive, service = assist
+    service._accept_model("door", door_model(1))
+    drive.start(1, "door")
+    door = drive.states(1, 50)
+    assert _assisted(door, 1), door[:3]
+    drive.end(1, "door")
+    drive.start(2, "cake")
+    cake = drive.states(2, 200)
+    assert len(cake) == 200
+    assert _unassisted(cake), [c for c in cake if c.force_n != ZERO3 or c.model_version][:3]
+    assert all(c.trial_id == 2 and c.task == "cake" for c in cake)
+    # and back to a door trial: the door model again
+    drive.end(2, "cake")
+    drive.start(3, "door")
+    assert _assisted(drive.states(3, 50), 1)
+
+
+def test_the_fixed_gain_controller_and_back_never_carries_another_tasks_model(assist):
+    drive, service = assist
+    service._accept_model("door", door_model(1))
+    drive.start(1, "door")  # the adaptive controller now holds the door model
+    assert _assisted(drive.states(1, 20), 1)
+    drive.start(2, "door", controller="fixed")
+    assert _assisted(drive.states(2, 20), 1)
+    drive.start(3, "cake")  # adaptive again: it must not reuse the door model it held
+    assert _unassisted(drive.states(3, 50))
+    drive.start(4, "cake", controller="fixed")
+    assert _unassisted(drive.states(4, 50))
+
+
+def test_a_model_of_another_task_never_changes_the_running_trial(assist):
+    drive, service = assist
+    service._accept_model("door", door_model(1))
+    drive.start(1, "cake")
+    assert _unassisted(drive.states(1, 20))
+    service._accept_model("door", door_model(2))  # another task's new version: not for this trial
+    after = drive.states(1, 50)
+    assert _unassisted(after)
+    assert not any(c.flags & CommandFlags.MODEL_SWAPPED for c in after)
+
+    drive.start(2, "door")
+    assert _assisted(drive.states(2, 20), 2)
+    service._accept_model("cake", cake_model(1))  # a cake model arrives during a door trial
+    after = drive.states(2, 50)
+    assert _assisted(after, 2)
+    assert not any(c.flags & CommandFlags.MODEL_SWAPPED for c in after)
+
+
+def test_the_running_tasks_model_swaps_in_between_two_cycles(assist):
+    drive, service = assist
+    drive.start(1, "cake")
+    before = drive.states(1, 20)
+    assert _unassisted(before)
+    service._accept_model("cake", cake_model(1))  # the first cake model, mid-trial
+    after = drive.states(1, 20)
+    assert all(c.model_version == 1 and not c.flags & CommandFlags.NO_MODEL for c in after)
+    assert after[0].flags & CommandFlags.MODEL_SWAPPED
+    assert not any(c.flags & CommandFlags.MODEL_SWAPPED for c in after[1:])
+
+    drive.start(2, "door")
+    # Accepted after the start event but before the trial's first cycle: its first model, no swap.
+    service._accept_model("door", door_model(1))
+    v1 = drive.states(2, 20)
+    service._accept_model("door", door_model(2))
+    v2 = drive.states(2, 20)
+    cmds = v1 + v2
+    seqs = [c.seq for c in cmds]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # one command per state, none lost
+    assert [c.model_version for c in cmds] == [1] * 20 + [2] * 20
+    assert [bool(c.flags & CommandFlags.MODEL_SWAPPED) for c in cmds] == [False] * 20 + [True] + [False] * 19
+    assert all(c.force_n[0] > 0.0 for c in cmds)
+
+
+def test_a_model_accepted_twice_is_one_swap_and_a_start_is_no_swap(assist):
+    drive, service = assist
+    door = door_model(1)
+    service._accept_model("door", door)
+    drive.start(1, "door")
+    service._accept_model("door", door)  # e.g. the announcement and the 'current' reply
+    cmds = drive.states(1, 20)
+    assert _assisted(cmds, 1)
+    assert not any(c.flags & CommandFlags.MODEL_SWAPPED for c in cmds)
+
+
+def test_commands_name_the_device_the_trial_its_task_the_sender_and_the_hold(assist):
+    drive, service = assist
+    service._accept_model("door", door_model(3))
+    drive.start(5, "door")
+    cmds = drive.states(5, 20)
+    assert {(c.device_id, c.trial_id, c.task, c.sender, c.hold_s) for c in cmds} == {
+        (DEVICE, 5, "door", service.sender, AssistServiceSettings().command_hold_s)}
+    assert [c.state_seq for c in cmds] == list(range(cmds[0].state_seq, cmds[0].state_seq + 20))
+    assert 0 < service.sender < 2**63
+
+
+def test_one_command_answers_each_message_of_several_samples_with_its_last(assist):
+    drive, service = assist
+    service._accept_model("door", door_model(1))
+    drive.start(1, "door")
+    cmds = drive.states(1, 25, per_message=4)
+    assert len(cmds) == 25 and _assisted(cmds, 1)
+    assert [c.state_seq for c in cmds] == list(range(cmds[0].state_seq, cmds[0].state_seq + 100, 4))
+    assert cmds[-1].state_seq == drive.seq  # the newest sample of the newest message
+    drive.start(2, "cake")
+    assert _unassisted(drive.states(2, 25, per_message=4))
+
+
+def test_each_instance_draws_its_own_sender_and_holds_commands_as_configured():
+    services = [AssistService(FakeSession(), KEYS, AssistServiceSettings(command_hold_s=0.02)) for _ in range(3)]
+    try:
+        assert len({s.sender for s in services}) == 3
+        session = FakeSession()
+        service = AssistService(session, KEYS, AssistServiceSettings(command_hold_s=0.02))
+        services.append(service)
+        drive = Driver(service, session)
+        drive.start(1, "door")
+        assert {c.hold_s for c in drive.states(1, 5)} == {0.02}
+    finally:
+        for s in services:
+            s.close()
+
+
+@pytest.mark.parametrize("hold_s", [0.0, -0.008, 1.5, math.nan, math.inf])
+def test_command_hold_outside_0_to_1_s_is_refused(hold_s):
+    with pytest.raises(ValueError, match="command_hold_s"):
+        AssistServiceSettings(command_hold_s=hold_s)
+
+
+def test_idle_states_and_states_of_a_trial_not_started_here_get_no_command(assist):
+    drive, service = assist
+    service._accept_model("door", door_model(1))
+    assert drive.states(0, 20) == []  # no trial on the device
+    drive.start(1, "door")
+    assert _assisted(drive.states(1, 10), 1)
+    drive.end(1, "door")
+    assert drive.states(1, 10) == []  # late states of the ended trial
+    assert service.stats["unknown_trial_states"] >= 10
+
+
+# -- joining a trial mid-way (its start event was missed) --------------------------------------
+def _record(trial_id: int, task: str) -> TrialRecord:
+    return TrialRecord(seq=1, stamp_ns=time.time_ns(), device_id=DEVICE, trial_id=trial_id, session_id="s-1",
+                       task=task, person="patient-1", phase="reproduction", assist=True, rate_hz=1000.0,
+                       columns=("t",), n_rows=0, data=b"", complete=False)  # fmt: skip
+
+
+@pytest.mark.parametrize("joined_task,version", [("cake", 0), ("door", 1)])
+def test_a_joined_trial_uses_its_own_tasks_model_or_none(assist, monkeypatch, joined_task, version):
+    import assist.service as service_module
+
+    drive, service = assist
+    asked = []
+    answer = threading.Event()  # the device answers when the test says so
+
+    def device_record(session, key, op, params, timeout_s, payload_type=None):
+        asked.append(key)
+        assert answer.wait(30.0)
+        return _record(int(str(key).rsplit("/", 1)[-1]), joined_task)
+
+    monkeypatch.setattr(service_module, "call", device_record)
+    service._accept_model("door", door_model(1))
+    drive.start(1, "door")  # the controller holds the door model ...
+    assert _assisted(drive.states(1, 20), 1)
+    # ... when trial 2 starts and its start event is lost: the service asks the device (worker).
+    early = drive.states(2, 5)
+    assert early == [], "no command before the trial's task is known"
+    assert service.stats["unknown_trial_states"] == 5
+    answer.set()
+    deadline = time.monotonic() + 30.0
+    while service._trial_id != 2:
+        assert time.monotonic() < deadline, "the worker never joined trial 2"
+        time.sleep(0.01)
+    assert asked == [KEYS.trial(2)]
+    cmds = drive.states(2, 50)
+    assert len(cmds) == 50 and all(c.trial_id == 2 and c.task == joined_task for c in cmds)
+    if version:
+        assert _assisted(cmds, version)
+    else:
+        assert _unassisted(cmds)
+
+
+# -- the controller ---------------------------------------------------------------------------
+def test_controller_model_can_be_cleared_and_set_again():
+    ctl = AssistController()
+    ctl.set_model(door_model(1))
+    ctl.start_trial(1, True)
+    x = np.array([1.0, 0.0, 0.0])
+    zero = np.zeros(3)
+    assert ctl.step(1, 0.3, zero, zero, zero, x).force_n[0] > 0.0
+    for clear in (lambda: ctl.set_model(None), ctl.clear_model):
+        ctl.set_model(door_model(1))
+        clear()
+        assert ctl.model is None
+        out = ctl.step(1, 0.301, zero, zero, zero, x)
+        assert out.force_n == ZERO3 and out.flags & AssistFlag.NO_MODEL
+    ctl.set_model(door_model(2))
+    out = ctl.step(1, 0.302, zero, zero, zero, x)
+    assert out.force_n[0] > 0.0 and not out.flags & AssistFlag.NO_MODEL
