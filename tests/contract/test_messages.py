@@ -227,7 +227,7 @@ COMMAND_MALFORMED = [
     ("short force", _command_list(i9=[1.0]), "wrong_length"),
     ("str state_seq", _command_list(i8="3"), "wrong_type"),
     ("unknown version", _command_list(i0=2), "unknown_version"),
-    ("oversized", b"\x00" * 600, "oversized"),
+    ("oversized", b"\x00" * (ForceCommand.MAX_BYTES + 1), "oversized"),
     ("random bytes", bytes(range(256))[:200], "malformed"),
     ("old 8-item layout", msgpack.packb([1, "command", 1, 2, 3, [0.0, 0.0, 0.0], 0, 0]), "wrong_length"),
     ("12 items (no hold_s)", msgpack.packb(msgpack.unpackb(_command_list())[:-1]), "wrong_length"),
