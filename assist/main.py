@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 
 from rehab.lifecycle import stop_event
 from wire.keys import Keys
@@ -26,6 +27,9 @@ def run(args: argparse.Namespace) -> int:
     from assist.service import AssistService, AssistServiceSettings
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s assist %(levelname)s %(message)s")
+    # The hot path (a zenoh callback thread) shares the GIL with the model worker: hand it over
+    # every 0.5 ms (default 5 ms) so a model being prepared never delays a command past its hold.
+    sys.setswitchinterval(0.0005)
     network = NetworkSettings.from_args(args)
     pid = AdaptivePidSettings()
     if args.force_limit is not None:

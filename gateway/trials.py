@@ -150,11 +150,14 @@ def assist_measures(rows: np.ndarray, rate_hz: float = 1000.0, window_s: float =
     * ``assist_dropouts`` — times the applied assist (norm) fell from >= ``floor_n`` to below
       ``fall_to`` of that within ``window_s`` (what the hand feels as the assist dropping out),
       each counted once, at its start;
+    * ``watchdog_dropouts`` — those of the dropouts during which the watchdog acted (the
+      network's share: commands late or lost); the others are the control law's own;
     * ``max_assist_step_n`` — the largest change of the assist vector between two samples, N.
     """
     n = rows.shape[0]
     if n < 2:
-        return {"watchdog_trips": 0, "assist_dropouts": 0, "max_assist_step_n": 0.0}
+        return {"watchdog_trips": 0, "assist_dropouts": 0, "watchdog_dropouts": 0,
+                "max_assist_step_n": 0.0}
     flags = rows[:, _FLAGS_COLUMN].astype(np.int64)
     tripped = (flags & _WATCHDOG_BIT) != 0
     trips = int(np.count_nonzero(tripped[1:] & ~tripped[:-1]))
@@ -167,7 +170,10 @@ def assist_measures(rows: np.ndarray, rate_hz: float = 1000.0, window_s: float =
     falls = (norm >= floor_n) & (ahead < fall_to * norm)
     # one event per fall: a fall counts only if the sample before it was not already falling
     starts = falls & ~np.concatenate([[False], falls[:-1]])
+    flagged = np.concatenate([tripped, np.zeros(w, dtype=bool)])
+    by_watchdog = np.lib.stride_tricks.sliding_window_view(flagged[1:], w)[:n].any(axis=1)
     return {"watchdog_trips": trips, "assist_dropouts": int(np.count_nonzero(starts)),
+            "watchdog_dropouts": int(np.count_nonzero(starts & by_watchdog)),
             "max_assist_step_n": step}
 
 

@@ -89,16 +89,23 @@ class TimeTable:
     interpolation between two rows of plain floats — no array work per sample.
     """
 
+    #: Rows computed per call: each call into numpy holds the GIL, and a table is built on a
+    #: worker thread beside a hot path that must answer every few ms, so no call may be long.
+    CHUNK_ROWS = 256
+
     def __init__(self, reference: TimeReference, step_s: float = 1e-3, max_rows: int = 200_000):
         lo, hi = reference.time_range_s
         n = int(min(max_rows, max(2, math.ceil((hi - lo) / step_s) + 1)))
-        mean, cov = reference.predict_batch(np.linspace(lo, hi, n))
+        grid = np.linspace(lo, hi, n)
         self.p = reference.p
         self.t0 = float(lo)
         self.inv_step = (n - 1) / (hi - lo) if hi > lo else 0.0
         self.last = n - 1
-        self.mean = mean.tolist()
-        self.std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None)).tolist()
+        self.mean, self.std = [], []
+        for start in range(0, n, self.CHUNK_ROWS):
+            mean, cov = reference.predict_batch(grid[start:start + self.CHUNK_ROWS])
+            self.mean += mean.tolist()
+            self.std += np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None)).tolist()
 
     def lookup(self, t: float) -> tuple[list[float], list[float]]:
         """Mean (p,) N and σ (p,) N at time t s (clamped to the trained range)."""

@@ -89,7 +89,7 @@ def trial_entry(person: str, assist: bool, trial: dict, samples: dict | None, pr
     for key in ("mean_assist_inside_band_n", "mean_assist_outside_band_n", "share_of_samples_outside_band"):
         entry[key] = from_series.get(key)
     # continuity of the assistance, from the gateway's own 1 kHz record (gateway.trials)
-    for key in ("watchdog_trips", "assist_dropouts", "max_assist_step_n"):
+    for key in ("watchdog_trips", "assist_dropouts", "watchdog_dropouts", "max_assist_step_n"):
         value = metrics.get(key)
         entry[key] = value if isinstance(value, (int, float)) else None
     return entry
@@ -149,6 +149,8 @@ def task_claims(trials: list[dict], sweep: list[dict]) -> dict:
         claims["assistance_never_drops_out"] = {
             "holds": all(t.get("assist_dropouts") == 0 for t in nominal),
             "dropouts": {f"{t['person']}/{t.get('controller')}": t.get("assist_dropouts") for t in nominal},
+            "of_which_watchdog": {f"{t['person']}/{t.get('controller')}": t.get("watchdog_dropouts")
+                                  for t in nominal},
             "watchdog_trips": {f"{t['person']}/{t.get('controller')}": t.get("watchdog_trips") for t in nominal},
             "max_assist_step_n": max((t.get("max_assist_step_n") or 0.0) for t in nominal)}
     comparisons = {}

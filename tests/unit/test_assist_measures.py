@@ -19,7 +19,8 @@ def record(assist_x, flags=None):
 def test_a_smooth_assist_has_no_dropout():
     a = np.concatenate([np.linspace(0, 3, 500), np.full(500, 3.0), np.linspace(3, 0.5, 1000)])
     m = assist_measures(record(a))
-    assert m == {"watchdog_trips": 0, "assist_dropouts": 0, "max_assist_step_n": m["max_assist_step_n"]}
+    assert m == {"watchdog_trips": 0, "assist_dropouts": 0, "watchdog_dropouts": 0,
+                 "max_assist_step_n": m["max_assist_step_n"]}
     assert m["max_assist_step_n"] < 0.01
 
 
@@ -30,7 +31,7 @@ def test_a_watchdog_ramp_is_one_dropout_and_one_trip():
     flags = np.zeros(300)
     flags[100:150] = 1
     m = assist_measures(record(a, flags))
-    assert m["assist_dropouts"] == 1 and m["watchdog_trips"] == 1
+    assert m["assist_dropouts"] == 1 and m["watchdog_trips"] == 1 and m["watchdog_dropouts"] == 1
     assert abs(m["max_assist_step_n"] - 4.0) < 1e-9  # the return from 0 to 4 N in one sample
 
 
@@ -45,7 +46,8 @@ def test_three_separate_dropouts_are_counted_three_times():
     a = np.full(400, 2.0)
     for start in (50, 150, 300):
         a[start:start + 20] = 0.0
-    assert assist_measures(record(a))["assist_dropouts"] == 3
+    m = assist_measures(record(a))
+    assert m["assist_dropouts"] == 3 and m["watchdog_dropouts"] == 0  # no flag: the law's own
 
 
 def test_empty_and_one_row_records():
