@@ -144,15 +144,22 @@ def task_claims(trials: list[dict], sweep: list[dict]) -> dict:
             "impairment": [s["impairment"] for s in ordered], "mean_assist_n": values}
     nominal = [t for t in trials if t["assist"] and t.get("impairment") is None]
     if nominal:
-        # What the patient's hand feels must not chatter: no assisted trial of the run's
-        # nominal plan may have the assist drop out (a missing measure is not a zero).
+        def by_trial(key: str) -> dict:
+            return {f"{t['person']}/{t.get('controller')}": t.get(key) for t in nominal}
+
+        # What the patient's hand feels must not chatter: in no nominal assisted trial may the
+        # assist drop out because commands came late or not at all (a fall of the assist while
+        # the watchdog acts; a missing measure is not a zero).
         claims["assistance_never_drops_out"] = {
-            "holds": all(t.get("assist_dropouts") == 0 for t in nominal),
-            "dropouts": {f"{t['person']}/{t.get('controller')}": t.get("assist_dropouts") for t in nominal},
-            "of_which_watchdog": {f"{t['person']}/{t.get('controller')}": t.get("watchdog_dropouts")
-                                  for t in nominal},
-            "watchdog_trips": {f"{t['person']}/{t.get('controller')}": t.get("watchdog_trips") for t in nominal},
+            "holds": all(t.get("watchdog_dropouts") == 0 for t in nominal),
+            "watchdog_dropouts": by_trial("watchdog_dropouts"),
+            "watchdog_trips": by_trial("watchdog_trips"),
             "max_assist_step_n": max((t.get("max_assist_step_n") or 0.0) for t in nominal)}
+        # The same fall whatever its cause, the control law's own included (reported beside it:
+        # a law that releases its help within 20 ms is felt at the hand too).
+        claims["assistance_never_falls_abruptly"] = {
+            "holds": all(t.get("assist_dropouts") == 0 for t in nominal),
+            "falls": by_trial("assist_dropouts"), "of_which_watchdog": by_trial("watchdog_dropouts")}
     comparisons = {}
     for p in patients:
         adaptive, fixed = assisted.get(p), _find(trials, p, True, controller="fixed")

@@ -5,9 +5,12 @@ from rehab.report import task_claims, trial_entry
 PROFILE = {"axes": [0], "time_s": [0.0, 1.0], "mean_n": [[1.0], [1.0]], "sigma_n": [[0.1], [0.1]]}
 
 
-def entry(person, assist, dropouts=0, trips=0, controller="adaptive", impairment=None, **metrics):
-    trial = {"trial_id": "t", "metrics": {"completed": True, "assist_dropouts": dropouts,
-                                          "watchdog_trips": trips, "max_assist_step_n": 0.4, **metrics}}
+def entry(person, assist, dropouts=0, trips=0, controller="adaptive", impairment=None,
+          watchdog_dropouts=None, **metrics):
+    trial = {"trial_id": "t", "metrics": {
+        "completed": True, "assist_dropouts": dropouts, "watchdog_trips": trips,
+        "watchdog_dropouts": dropouts if watchdog_dropouts is None else watchdog_dropouts,
+        "max_assist_step_n": 0.4, **metrics}}
     return trial_entry(person, assist, trial, None, PROFILE, impairment=impairment, controller=controller)
 
 
@@ -27,6 +30,14 @@ def test_no_dropout_claim_holds_only_when_every_nominal_assisted_trial_has_none(
     assert not verdict["holds"] and verdict["dropouts"]["patient-2/fixed"] == 1
     unknown = [entry("patient-1", True), trial_entry("patient-2", True, {"metrics": {}}, None, PROFILE)]
     assert not task_claims(unknown, [])["assistance_never_drops_out"]["holds"]  # missing ≠ zero
+
+
+def test_a_fall_of_the_law_s_own_is_not_a_network_dropout_but_is_reported():
+    trials = [entry("patient-1", True, dropouts=1, watchdog_dropouts=0), entry("patient-2", True)]
+    claims = task_claims(trials, [])
+    assert claims["assistance_never_drops_out"]["holds"]
+    falls = claims["assistance_never_falls_abruptly"]
+    assert not falls["holds"] and falls["falls"]["patient-1/adaptive"] == 1
 
 
 def test_fixed_comparison_with_a_missing_share_does_not_hold_and_does_not_crash():
