@@ -12,7 +12,20 @@ REHAB_ZENOH_MULTICAST    1/true to enable multicast scouting             off
 REHAB_ZENOH_RT_QUEUE     REAL_TIME tx queue size (notes: 16, not 2)      16
 REHAB_ZENOH_LEASE_MS     transport lease (frozen-peer detection)         1000
 REHAB_PREFIX             key prefix                                      rehab
+REHAB_TLS_CA             clinic CA certificate (PEM)                     none
+REHAB_TLS_CERT           this service's certificate (PEM, CN = identity) none
+REHAB_TLS_KEY            its private key (PEM, mode 0600)                none
+REHAB_INSECURE           1: plain TCP accepted on purpose (warns)        off
 =======================  ==============================================  ========================
+
+TLS (``wire.pki`` makes the certificates; docs/SECURITY.md): with the three ``REHAB_TLS_*``
+(or ``--tls-ca/--tls-cert/--tls-key``) every link is ``tls/...`` with mutual authentication:
+the router presents its certificate and requires the client's, clients verify the router's
+name (an IP SAN when connecting by IP), ``transport/link/protocols`` is ``["tls"]`` so nothing
+opens plain TCP, and the default endpoints become ``tls/127.0.0.1:7447``. A ``tcp/`` endpoint
+with TLS configured, or a ``tls/`` endpoint without it, is an error. With nothing set the
+settings stay plain TCP (today's default); :meth:`NetworkSettings.require_secure` refuses
+them unless ``insecure`` (``--insecure``, ``REHAB_INSECURE=1``) says so explicitly.
 
 Why these defaults (ZENOH_NOTES): the REAL_TIME queue at 16 took 1 kHz loss from 1–8 % to ~0;
 a 1,000 ms lease detects a frozen peer in ~1 s instead of ~9 s; connect retry 100/500 ms brings a
@@ -24,16 +37,22 @@ otherwise listen on the wildcard address).
 from __future__ import annotations
 
 import argparse
+import json
+import logging
 import os
 import re
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any, Mapping
 
 from wire.errors import InvalidSettingsError
 from wire.keys import validate_prefix
 
+log = logging.getLogger("rehab.wire.network")
+
 MODES = ("client", "peer", "router")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "vsock", "serial")
 _HOST_PORT = ("tcp", "udp", "tls", "quic", "ws")
 _ENDPOINT_RE = re.compile(r"^(?P<proto>[a-z-]+)/(?P<addr>[^#?\s]+)(?P<rest>[#?]\S*)?$")
@@ -76,6 +95,42 @@ def _int(value: str, name: str) -> int:
 
 
 @dataclass(frozen=True)
+class TlsSettings:
+    """PEM files of one service: the clinic CA, its own certificate and private key."""
+
+    root_ca: str
+    cert: str
+    key: str
+
+    def __post_init__(self) -> None:
+        for name in ("root_ca", "cert", "key"):
+            value = getattr(self, name)
+            if not isinstance(value, (str, os.PathLike)) or not str(value):
+                raise InvalidSettingsError(f"TLS {name} must be a file path, not {value!r}")
+            path = Path(value)
+            object.__setattr__(self, name, str(path))
+            if not path.is_file():
+                raise InvalidSettingsError(f"TLS {name} file {str(path)!r} does not exist")
+            if not os.access(path, os.R_OK):
+                raise InvalidSettingsError(f"TLS {name} file {str(path)!r} is not readable")
+
+    @classmethod
+    def from_values(cls, root_ca: str | None, cert: str | None, key: str | None,
+                    source: str = "TLS settings") -> "TlsSettings | None":  # fmt: skip
+        """None if none of the three is given; an error if only some are."""
+        given = {"CA": root_ca, "certificate": cert, "key": key}
+        if not any(given.values()):
+            return None
+        missing = [name for name, value in given.items() if not value]
+        if missing:
+            raise InvalidSettingsError(
+                f"{source}: TLS needs the CA, the certificate and the key; missing {', '.join(missing)} "
+                "(flags --tls-ca/--tls-cert/--tls-key, env REHAB_TLS_CA/REHAB_TLS_CERT/REHAB_TLS_KEY)"
+            )
+        return cls(str(root_ca), str(cert), str(key))
+
+
+@dataclass(frozen=True)
 class NetworkSettings:
     """Zenoh settings of one service; validated on construction."""
 
@@ -89,6 +144,8 @@ class NetworkSettings:
     connect_retry_init_ms: int = 100
     connect_retry_max_ms: int = 500
     connect_timeout_ms: int = -1
+    tls: TlsSettings | None = None
+    insecure: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -120,6 +177,43 @@ class NetworkSettings:
             )
         if self.connect_timeout_ms < -1:
             raise InvalidSettingsError(f"connect_timeout_ms {self.connect_timeout_ms} must be >= -1")
+        if self.tls is not None and not isinstance(self.tls, TlsSettings):
+            raise InvalidSettingsError(f"tls must be TlsSettings or None, not {self.tls!r}")
+        if self.tls is not None and self.insecure:
+            raise InvalidSettingsError("TLS is configured and insecure is set: choose one")
+        for ep in (*self.connect, *self.listen):
+            proto = ep.split("/", 1)[0]
+            if self.tls is not None and proto != "tls":
+                raise InvalidSettingsError(
+                    f"endpoint {ep!r} is not tls/ but TLS is configured: with TLS every endpoint "
+                    "must be tls/<host>:<port> (plain links would bypass authentication)"
+                )
+            if self.tls is None and proto == "tls":
+                raise InvalidSettingsError(
+                    f"endpoint {ep!r} is tls/ but no TLS certificates are configured "
+                    "(--tls-ca/--tls-cert/--tls-key or REHAB_TLS_CA/REHAB_TLS_CERT/REHAB_TLS_KEY)"
+                )
+
+    # -- security --------------------------------------------------------------------------
+    @property
+    def secure(self) -> bool:
+        """True if every link is TLS with mutual authentication (certificates configured)."""
+        return self.tls is not None
+
+    def require_secure(self) -> "NetworkSettings":
+        """Return ``self`` if TLS is configured or ``insecure`` was set explicitly (then warn
+        loudly); raise :class:`InvalidSettingsError` otherwise."""
+        if self.secure:
+            return self
+        if self.insecure:
+            _warn_insecure(self)
+            return self
+        raise InvalidSettingsError(
+            "no TLS certificates configured: anyone who reaches the bus endpoint could command "
+            "the device. Give --tls-ca/--tls-cert/--tls-key (env REHAB_TLS_CA/REHAB_TLS_CERT/"
+            "REHAB_TLS_KEY; make them with 'rehab pki', see docs/SECURITY.md), or pass --insecure "
+            "(REHAB_INSECURE=1) to run on plain TCP on purpose"
+        )
 
     # -- construction ----------------------------------------------------------------------
     @classmethod
@@ -144,7 +238,28 @@ class NetworkSettings:
             values["lease_ms"] = _int(env["REHAB_ZENOH_LEASE_MS"], "REHAB_ZENOH_LEASE_MS")
         if "REHAB_PREFIX" in env:
             values["prefix"] = env["REHAB_PREFIX"]
+        if "REHAB_INSECURE" in env:
+            values["insecure"] = _truthy(env["REHAB_INSECURE"])
+        tls_files = {name: overrides.pop(name, None) for name in ("tls_ca", "tls_cert", "tls_key")}
+        if overrides.get("tls") is None:
+            # Flags as a set, else the environment as a set: never a mix of the two.
+            if any(tls_files.values()):
+                values["tls"] = TlsSettings.from_values(
+                    tls_files["tls_ca"], tls_files["tls_cert"], tls_files["tls_key"], "TLS flags")
+            else:
+                values["tls"] = TlsSettings.from_values(
+                    env.get("REHAB_TLS_CA"), env.get("REHAB_TLS_CERT"), env.get("REHAB_TLS_KEY"),
+                    "REHAB_TLS_* environment")  # fmt: skip
+        explicit = {name for name, var in (("connect", "REHAB_ZENOH_CONNECT"),
+                                           ("listen", "REHAB_ZENOH_LISTEN"))
+                    if var in env or overrides.get(name) is not None}  # fmt: skip
         values.update({k: v for k, v in overrides.items() if v is not None})
+        if values.get("tls") is not None:
+            # Default endpoints follow the transport; explicit ones are validated as given.
+            for name in {"connect", "listen"} - explicit:
+                current = values.get(name, (DEFAULT_ENDPOINT,) if name == "connect" else ())
+                values[name] = tuple(DEFAULT_TLS_ENDPOINT if ep == DEFAULT_ENDPOINT else ep
+                                     for ep in current)  # fmt: skip
         return cls(**values)
 
     @classmethod
@@ -169,6 +284,10 @@ class NetworkSettings:
             prefix=getattr(args, "prefix", None),
             realtime_queue_size=getattr(args, "rt_queue_size", None),
             lease_ms=getattr(args, "lease_ms", None),
+            tls_ca=getattr(args, "tls_ca", None),
+            tls_cert=getattr(args, "tls_cert", None),
+            tls_key=getattr(args, "tls_key", None),
+            insecure=True if getattr(args, "insecure", False) else None,
         )
 
     def with_(self, **changes: Any) -> "NetworkSettings":
@@ -176,28 +295,49 @@ class NetworkSettings:
         return replace(self, **changes)
 
     # -- zenoh -----------------------------------------------------------------------------
-    def to_zenoh_config(self):
-        """The ``zenoh.Config`` of these settings."""
-        import json
-
-        import zenoh
-
-        cfg = zenoh.Config()
-        cfg.insert_json5("mode", json.dumps(self.mode))
-        cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        cfg.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
-        cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
-        cfg.insert_json5("connect/timeout_ms", json.dumps(self.connect_timeout_ms))
-        cfg.insert_json5(
-            "connect/retry",
-            json.dumps({
+    def zenoh_entries(self) -> dict[str, Any]:
+        """Every ``key -> value`` that :meth:`to_zenoh_config` inserts (JSON-able values)."""
+        entries: dict[str, Any] = {
+            "mode": self.mode,
+            "connect/endpoints": list(self.connect),
+            "listen/endpoints": list(self.listen),
+            "scouting/multicast/enabled": self.multicast_scouting,
+            "connect/timeout_ms": self.connect_timeout_ms,
+            "connect/retry": {
                 "period_init_ms": self.connect_retry_init_ms,
                 "period_max_ms": self.connect_retry_max_ms,
                 "period_increase_factor": 2,
-            }),
-        )  # fmt: skip
-        cfg.insert_json5("transport/link/tx/queue/size/real_time", str(self.realtime_queue_size))
-        cfg.insert_json5("transport/link/tx/lease", str(self.lease_ms))
+            },
+            "transport/link/tx/queue/size/real_time": self.realtime_queue_size,
+            "transport/link/tx/lease": self.lease_ms,
+        }
+        if self.tls is not None:
+            tls: dict[str, Any] = {
+                "root_ca_certificate": self.tls.root_ca,
+                "enable_mtls": True,  # the router requires a client certificate signed by the CA
+                "verify_name_on_connect": True,  # the router's certificate must name its address
+                "close_link_on_expiration": True,  # an expired certificate ends the link
+            }
+            if self.mode != "client":  # routers (and peers) present their certificate to callers
+                tls["listen_certificate"] = self.tls.cert
+                tls["listen_private_key"] = self.tls.key
+            # Everyone presents it when connecting (a router to another router too).
+            tls["connect_certificate"] = self.tls.cert
+            tls["connect_private_key"] = self.tls.key
+            entries["transport/link/protocols"] = ["tls"]
+            entries["transport/link/tls"] = tls
+        return entries
+
+    def to_zenoh_config(self, extra: Mapping[str, Any] | None = None):
+        """The ``zenoh.Config`` of these settings (plus ``extra`` ``key -> value`` entries,
+        e.g. ``{"access_control": ...}`` for the router)."""
+        import zenoh
+
+        if self.insecure:
+            _warn_insecure(self)
+        cfg = zenoh.Config()
+        for key, value in {**self.zenoh_entries(), **(extra or {})}.items():
+            cfg.insert_json5(key, json.dumps(value))
         return cfg
 
     def open_session(self):
@@ -205,6 +345,15 @@ class NetworkSettings:
         import zenoh
 
         return zenoh.open(self.to_zenoh_config())
+
+
+def _warn_insecure(settings: NetworkSettings) -> None:
+    log.warning(
+        "INSECURE: zenoh %s on plain %s without TLS or access control — anyone who reaches "
+        "these endpoints can read patient data and command the device. Use only on an "
+        "isolated test machine (see docs/SECURITY.md).",
+        settings.mode, ",".join((*settings.connect, *settings.listen)) or "(no endpoints)",
+    )
 
 
 def add_network_arguments(parser: argparse.ArgumentParser) -> None:
@@ -222,3 +371,11 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--rt-queue-size", type=int, default=None,
                        help="REAL_TIME tx queue size (default 16)")
     group.add_argument("--lease-ms", type=int, default=None, help="transport lease (default 1000)")
+    sec = parser.add_argument_group("security (env: REHAB_TLS_CA/CERT/KEY, REHAB_INSECURE)")
+    sec.add_argument("--tls-ca", default=None, metavar="PEM",
+                     help="clinic CA certificate; with --tls-cert/--tls-key every link is mTLS")
+    sec.add_argument("--tls-cert", default=None, metavar="PEM",
+                     help="this service's certificate (its CN is its identity in the ACL)")
+    sec.add_argument("--tls-key", default=None, metavar="PEM", help="its private key")
+    sec.add_argument("--insecure", action="store_true", default=False,
+                     help="run on plain TCP without authentication on purpose (warns)")

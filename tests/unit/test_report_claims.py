@@ -27,7 +27,7 @@ def test_no_dropout_claim_holds_only_when_every_nominal_assisted_trial_has_none(
     assert task_claims(clean, [])["assistance_never_drops_out"]["holds"]
     one_drop = clean + [entry("patient-2", True, dropouts=1, controller="fixed")]
     verdict = task_claims(one_drop, [])["assistance_never_drops_out"]
-    assert not verdict["holds"] and verdict["dropouts"]["patient-2/fixed"] == 1
+    assert not verdict["holds"] and verdict["watchdog_dropouts"]["patient-2/fixed"] == 1
     unknown = [entry("patient-1", True), trial_entry("patient-2", True, {"metrics": {}}, None, PROFILE)]
     assert not task_claims(unknown, [])["assistance_never_drops_out"]["holds"]  # missing ≠ zero
 
