@@ -1,8 +1,9 @@
-"""``rehab bench loop``: the 1 kHz state→command round trip over Zenoh beside a plain-socket floor.
+"""``rehab bench loop``: the state→command round trip over Zenoh beside a plain-socket floor.
 
-    rehab bench loop [--seconds 20] [--pairs 1,2,4]
+    rehab bench loop [--seconds 20] [--pairs 1,2,4] [--stream-rate-hz 250,1000]
 
-For each pair count N, two runs with the same process layout, one after the other:
+For each stream rate (250: the default multi-rate loop, 4 samples a message; 1000: the
+per-sample round trip) and each pair count N, two runs with the same process layout:
 
 * **zenoh** — a router, N gateways and N assists, each its own process. The gateways are the
   real ``gateway`` code (GatewayService + GatewayCore + the MuJoCo stand-in, 1 kHz on absolute
@@ -16,9 +17,11 @@ For each pair count N, two runs with the same process layout, one after the othe
   answering each with a command-sized frame naming it.
 
 Both measure over ``--seconds`` after a warm-up. Printed as JSON: p50/p99/p99.9 of the round
-trip (µs, over answered states), the share of states answered within 1 ms (unanswered count as
-late), ratios against the socket floor, and the CPU each process used per cycle (from
-``/proc/<pid>/stat`` utime+stime over the window / cycles). Nothing is asserted: the host may be
+trip (µs, over answered messages, also in stream periods), the share answered within 1 ms and
+within one and two stream periods (unanswered count as late), ratios against the socket floor,
+the CPU each process used (per 1 kHz cycle, and per pair in cores: gateway + assist + its share
+of the router), and from the gateway's own record over the window its watchdog trips and the
+assist dropouts (``gateway.trials.assist_measures``). Nothing is asserted: the host may be
 shared, so read the ratios, not the absolute times. Every wait has a timeout; it stops by itself.
 """
 
@@ -48,6 +51,8 @@ _HELLO_TIMEOUT_S = 30.0
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=20.0, help="measurement window per run (default 20)")
     parser.add_argument("--pairs", default="1,2,4", help="pair counts, comma-separated (default 1,2,4)")
+    parser.add_argument("--stream-rate-hz", default="250,1000",
+                        help="state message rates to compare, comma-separated (default 250,1000)")
     parser.add_argument("--warmup-s", type=float, default=2.0, help="warm-up before each window (default 2)")
     parser.add_argument("--keep-logs", action="store_true", help="keep the run directory and print its path")
     # Internal: the roles the orchestrator starts as processes.
@@ -83,8 +88,10 @@ class RoundTrips:
         return (ans[ok] - pub[ok]) / 1e3, int(sent.sum())
 
 
-def _window(out: Path, seq_now, warmup_s: float, seconds: float, rt: RoundTrips) -> None:
-    """Warm up, write the start marker, measure ``seconds``, write the result (latencies + CPU)."""
+def _window(out: Path, seq_now, warmup_s: float, seconds: float, rt: RoundTrips,
+            safety=None) -> None:  # fmt: skip
+    """Warm up, write the start marker, measure ``seconds``, write the result (latencies + CPU;
+    with ``safety(first, last)`` the gateway's trips and dropouts over the window too)."""
     time.sleep(warmup_s)
     first, cpu0, t0 = seq_now(), cpu_seconds(os.getpid()), time.monotonic()
     out.with_suffix(".started").write_text(str(time.time()))
@@ -93,8 +100,11 @@ def _window(out: Path, seq_now, warmup_s: float, seconds: float, rt: RoundTrips)
     time.sleep(0.1)  # let the answers to the last states arrive
     lat, sent = rt.latencies_us(first, last)
     np.save(out.with_suffix(".npy"), lat)
-    out.write_text(json.dumps({"cycles": last - first, "sent": sent, "answered": int(lat.size),
-                               "elapsed_s": elapsed, "cpu_s": cpu1 - cpu0}))
+    result = {"cycles": last - first, "sent": sent, "answered": int(lat.size), "elapsed_s": elapsed,
+              "cpu_s": cpu1 - cpu0}  # fmt: skip
+    if safety is not None:
+        result.update(safety(first, last))
+    out.write_text(json.dumps(result))
 
 
 # -- role: the real gateway, timed ------------------------------------------------------------
@@ -109,7 +119,8 @@ def _run_gateway(args: argparse.Namespace) -> int:
 
     parser = argparse.ArgumentParser()
     gateway_main.add_arguments(parser)
-    gargs = parser.parse_args(["--device", "sim", "--device-id", args.device_id, "--connect", args.connect])
+    gargs = parser.parse_args(["--device", "sim", "--device-id", args.device_id, "--connect", args.connect,
+                               "--stream-rate-hz", str(args.stream_rate_hz)])  # fmt: skip
     rt = RoundTrips(int((args.warmup_s + args.seconds + 90) * RATE_HZ))
     box: list = []
 
@@ -165,16 +176,34 @@ def _drive_gateway(core, args: argparse.Namespace, rt: RoundTrips, stop: threadi
                    "commands computed with a model", poll_s=0.02)
     except Exception as exc:  # noqa: BLE001 - measure anyway, and say so
         print(f"bench gateway {args.device_id}: {exc}", file=sys.stderr, flush=True)
-    _window(Path(args.out), lambda: core.seq, args.warmup_s, args.seconds, rt)
+    trips0 = [0]
+
+    def safety(first: int, last: int) -> dict:
+        from gateway.trials import assist_measures
+
+        log = core.trials.current or core.trials.get(core.trials.next_id - 1)
+        rows = log.view() if log is not None else np.zeros((0, 22))
+        rows = rows[(rows[:, 0] >= first) & (rows[:, 0] < last)] if rows.size else rows
+        m = assist_measures(rows)
+        return {"watchdog_trips": core.safety.watchdog_trips - trips0[0],
+                "assist_dropouts": m["assist_dropouts"], "watchdog_dropouts": m["watchdog_dropouts"],
+                "max_assist_step_n": m["max_assist_step_n"], "window_samples": int(rows.shape[0])}
+
+    def seq_now() -> int:
+        trips0[0] = core.safety.watchdog_trips  # read at the window's start (then at its end)
+        return core.seq
+
+    _window(Path(args.out), seq_now, args.warmup_s, args.seconds, rt, safety)
     stop.set()
 
 
 # -- roles: the plain-socket floor ------------------------------------------------------------
-def _sizes() -> tuple[int, int]:
-    from wire.messages import encode_command, encode_state
+def _sizes(samples: int = 1) -> tuple[int, int]:
+    from wire.messages import encode_command
+    from wire.state_batch import ROW, encode_batch
 
     v = [0.123456789, -0.5, 1e-3]
-    state = encode_state(123456, time.time_ns(), 12.345, 7, 3.21, v, v, v, v, v, v, 1234)
+    state = encode_batch(123456, time.time_ns(), 7, samples, ROW.pack(*range(22)) * samples)
     # A command as the assist sends it: device id, trial, task, a 63-bit sender id, hold time.
     command = encode_command(123456, time.time_ns(), 123456, v, 8, 3, "bench-1", 7, "door", 2**63 - 1, 0.012)
     return len(state), len(command)
@@ -241,16 +270,21 @@ def _run_relay(args: argparse.Namespace) -> int:
 
 def _run_echo(args: argparse.Namespace) -> int:
     """The assist's place: answer every state frame with a command-sized frame naming it."""
-    _, command_size = _sizes()
+    _, command_size = _sizes(_samples(args))
     sock = _connect(int(args.connect), f"a {args.device_id}\n".encode().ljust(16))
     pad = b"\0" * (command_size - _FRAME.size)
     _read_frames(sock, lambda seq: sock.sendall(_FRAME.pack(command_size, seq) + pad))
     return 0
 
 
+def _samples(args: argparse.Namespace) -> int:
+    return max(1, round(RATE_HZ / float(args.stream_rate_hz)))
+
+
 def _run_device(args: argparse.Namespace) -> int:
-    """The gateway's place: a state-sized frame every 1 ms on absolute deadlines, answers timed."""
-    state_size, _ = _sizes()
+    """The gateway's place: a message-sized frame every stream period on absolute deadlines
+    (1 ms: per sample), answers timed."""
+    state_size, _ = _sizes(_samples(args))
     sock = _connect(int(args.connect), f"g {args.device_id}\n".encode().ljust(16))
     rt = RoundTrips(int((args.warmup_s + args.seconds + 90) * RATE_HZ))
     threading.Thread(target=_read_frames, args=(sock, rt.answered), daemon=True).start()
@@ -265,13 +299,14 @@ def _run_device(args: argparse.Namespace) -> int:
 
     threading.Thread(target=measure, daemon=True).start()
     period = 1.0 / RATE_HZ
+    per_message = _samples(args)
     next_s = time.perf_counter()
     while not done.is_set():
         wait = next_s - time.perf_counter()
         if wait > 0:
             time.sleep(wait)
-        next_s += period
-        seq[0] += 1
+        next_s += period * per_message
+        seq[0] += per_message  # numbered by sample, as the gateway's messages are
         rt.published(seq[0])
         sock.sendall(_FRAME.pack(state_size, seq[0]) + pad)
     sock.close()
@@ -319,17 +354,24 @@ def _measure(group: ProcessGroup, procs: dict[str, list], outs: list[Path], time
     return {"results": results, "latencies_us": lat, "cpu_s": cpu, "elapsed_s": elapsed}
 
 
-def _summary(m: dict, device_role: str, others: dict[str, str]) -> dict:
+def _summary(m: dict, device_role: str, others: dict[str, str], stream_rate_hz: float) -> dict:
     lat, results = m["latencies_us"], m["results"]
     sent = sum(r["sent"] for r in results)
     cycles = [max(r["cycles"], 1) for r in results]
+    period_us = 1e6 / stream_rate_hz
     out = {
-        "states": sent, "answered": round(lat.size / max(sent, 1), 5),
+        "messages": sent, "answered": round(lat.size / max(sent, 1), 5),
         "p50_us": _pct(lat, 50), "p99_us": _pct(lat, 99), "p99_9_us": _pct(lat, 99.9),
+        "p99_periods": round(_pct(lat, 99) / period_us, 2) if lat.size else None,
         "within_1ms": round(float(np.sum(lat <= 1000.0)) / max(sent, 1), 5),
-        "rate_hz": [round(r["cycles"] / r["elapsed_s"], 1) for r in results],
+        "within_1_period": round(float(np.sum(lat <= period_us)) / max(sent, 1), 5),
+        "within_2_periods": round(float(np.sum(lat <= 2 * period_us)) / max(sent, 1), 5),
+        "loop_rate_hz": [round(r["cycles"] / r["elapsed_s"], 1) for r in results],
         "cpu_us_per_cycle": {device_role: [round(r["cpu_s"] / c * 1e6, 1) for r, c in zip(results, cycles)]},
     }
+    for key in ("watchdog_trips", "assist_dropouts", "watchdog_dropouts", "max_assist_step_n"):
+        if all(key in r for r in results):
+            out[key] = [r[key] for r in results]
     # The other processes are sampled by the orchestrator over its own window (all pairs busy):
     # one state per pair per 1 ms cycle.
     window_cycles = max(m["elapsed_s"], 1e-9) * RATE_HZ
@@ -340,6 +382,12 @@ def _summary(m: dict, device_role: str, others: dict[str, str]) -> dict:
         else:  # one shared process: per pair-cycle, and its share of a core
             out["cpu_us_per_cycle"][name] = round(sum(cpu) / (window_cycles * len(results)) * 1e6, 1)
             out[f"{name}_core_share"] = round(sum(cpu) / max(m["elapsed_s"], 1e-9), 3)
+    # cores per pair: its device process + its per-pair peer + its share of the shared process
+    per_cycle = out["cpu_us_per_cycle"]
+    shared = sum(v for v in per_cycle.values() if not isinstance(v, list))
+    pairs = [sum(v[i] for v in per_cycle.values() if isinstance(v, list)) + shared
+             for i in range(len(results))]
+    out["cores_per_pair"] = [round(p * RATE_HZ / 1e6, 3) for p in pairs]
     return out
 
 
@@ -347,13 +395,13 @@ def _pct(lat: np.ndarray, q: float) -> float | None:
     return round(float(np.percentile(lat, q)), 1) if lat.size else None
 
 
-def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace) -> dict:
+def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float) -> dict:
     from wire.network import NetworkSettings
 
-    group = ProcessGroup(run_dir / f"zenoh-{n}")
+    group = ProcessGroup(run_dir / f"zenoh-{rate:g}-{n}")
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    common = ["--seconds", str(args.seconds), "--warmup-s", str(args.warmup_s)]
+    common = ["--seconds", str(args.seconds), "--warmup-s", str(args.warmup_s), "--stream-rate-hz", f"{rate:g}"]
     try:
         router = group.start("router", "router", "--listen", ep)
         wait_until(lambda: port_open(port), 30, "the router", check=group.check)
@@ -361,32 +409,33 @@ def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace) -> dict:
             served = _model_server(session)
             assists = [group.start(f"assist-{i}", "assist", "--device-id", f"bench-{i}", "--connect", ep,
                                    "--log-level", "WARNING") for i in range(1, n + 1)]  # fmt: skip
-            outs = [run_dir / f"zenoh-{n}" / f"bench-{i}.json" for i in range(1, n + 1)]
+            outs = [run_dir / f"zenoh-{rate:g}-{n}" / f"bench-{i}.json" for i in range(1, n + 1)]
             gateways = [group.start(f"gateway-{i}", "bench", "loop", "--role", "gateway", "--device-id",
                                     f"bench-{i}", "--connect", ep, "--out", str(o), *common)
                         for i, o in enumerate(outs, 1)]  # fmt: skip
             m = _measure(group, {"router": [router], "assist": assists}, outs, args.seconds + 60)
             assert len(gateways) == n and served  # kept alive (declarations) until here
-        return _summary(m, "gateway", {"assist": "per_pair", "router": "shared"})
+        return _summary(m, "gateway", {"assist": "per_pair", "router": "shared"}, rate)
     finally:
         group.stop_all(timeout_s=5.0)
 
 
-def _socket_run(run_dir: Path, n: int, args: argparse.Namespace) -> dict:
-    group = ProcessGroup(run_dir / f"socket-{n}")
+def _socket_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float) -> dict:
+    group = ProcessGroup(run_dir / f"socket-{rate:g}-{n}")
     port = str(free_port())
-    common = ["--seconds", str(args.seconds), "--warmup-s", str(args.warmup_s), "--connect", port]
+    common = ["--seconds", str(args.seconds), "--warmup-s", str(args.warmup_s), "--connect", port,
+              "--stream-rate-hz", f"{rate:g}"]  # fmt: skip
     try:
         relay = group.start("relay", "bench", "loop", "--role", "relay", *common)
         wait_until(lambda: port_open(int(port)), 30, "the relay", check=group.check)
         echoes = [group.start(f"echo-{i}", "bench", "loop", "--role", "echo", "--device-id", str(i), *common)
                   for i in range(1, n + 1)]  # fmt: skip
-        outs = [run_dir / f"socket-{n}" / f"device-{i}.json" for i in range(1, n + 1)]
+        outs = [run_dir / f"socket-{rate:g}-{n}" / f"device-{i}.json" for i in range(1, n + 1)]
         for i, o in enumerate(outs, 1):
             group.start(f"device-{i}", "bench", "loop", "--role", "device", "--device-id", str(i),
                         "--out", str(o), *common)  # fmt: skip
         m = _measure(group, {"relay": [relay], "echo": echoes}, outs, args.seconds + 60)
-        return _summary(m, "device", {"echo": "per_pair", "relay": "shared"})
+        return _summary(m, "device", {"echo": "per_pair", "relay": "shared"}, rate)
     finally:
         group.stop_all(timeout_s=5.0)
 
@@ -396,27 +445,34 @@ def _ratios(z: dict, s: dict) -> dict:
         return round(a / b, 2) if a is not None and b else None
 
     return {"p50": ratio(z["p50_us"], s["p50_us"]), "p99": ratio(z["p99_us"], s["p99_us"]),
-            "p99_9": ratio(z["p99_9_us"], s["p99_9_us"]), "within_1ms": ratio(z["within_1ms"], s["within_1ms"])}
+            "p99_9": ratio(z["p99_9_us"], s["p99_9_us"]), "within_1ms": ratio(z["within_1ms"], s["within_1ms"]),
+            "within_1_period": ratio(z["within_1_period"], s["within_1_period"]),
+            "cores_per_pair": ratio(sum(z["cores_per_pair"]), sum(s["cores_per_pair"]))}
 
 
 def _orchestrate(args: argparse.Namespace) -> int:
     try:
         pairs = [int(p) for p in str(args.pairs).split(",") if p.strip()]
-        if not pairs or any(p < 1 or p > 16 for p in pairs) or not 1 <= args.seconds <= 600:
+        rates = [float(r) for r in str(args.stream_rate_hz).split(",") if r.strip()]
+        if not pairs or any(p < 1 or p > 16 for p in pairs) or not 1 <= args.seconds <= 600 \
+                or not rates or any(r <= 0 or r > RATE_HZ or RATE_HZ % r for r in rates):  # fmt: skip
             raise ValueError
     except ValueError:
-        print(f"rehab bench loop: --pairs {args.pairs!r} must be integers in 1..16 and --seconds in "
-              f"[1, 600] (got {args.seconds})", file=sys.stderr)  # fmt: skip
+        print(f"rehab bench loop: --pairs {args.pairs!r} must be integers in 1..16, --seconds in "
+              f"[1, 600] (got {args.seconds}), --stream-rate-hz divisors of 1000 "
+              f"(got {args.stream_rate_hz!r})", file=sys.stderr)  # fmt: skip
         return 2
     run_dir = Path(tempfile.mkdtemp(prefix="rehab-bench-loop-"))
-    report = {"benchmark": "state->command round trip at 1 kHz, measured at the gateway",
+    report = {"benchmark": "state->command round trip, 1 kHz device loop, measured at the gateway",
               "seconds": args.seconds, "warmup_s": args.warmup_s, "rate_hz": RATE_HZ,
               "host": {"cpus": os.cpu_count(), "loadavg_start": list(os.getloadavg())}, "runs": []}  # fmt: skip
     try:
-        for n in pairs:
-            z = _zenoh_run(run_dir, n, args)
-            s = _socket_run(run_dir, n, args)
-            report["runs"].append({"pairs": n, "zenoh": z, "socket": s, "zenoh_vs_socket": _ratios(z, s)})
+        for rate in rates:
+            for n in pairs:
+                z = _zenoh_run(run_dir, n, args, rate)
+                s = _socket_run(run_dir, n, args, rate)
+                report["runs"].append({"stream_rate_hz": rate, "pairs": n, "zenoh": z, "socket": s,
+                                       "zenoh_vs_socket": _ratios(z, s)})  # fmt: skip
     except (TimeoutError, ServiceDied) as exc:
         report["error"] = str(exc)
     report["host"]["loadavg_end"] = list(os.getloadavg())

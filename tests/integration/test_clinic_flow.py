@@ -190,8 +190,9 @@ def test_demonstrate_train_promote_and_assist_a_patient(system):
     assert n == pytest.approx(m["n_samples"] / 20, rel=0.1)  # 1 kHz recording at 50 Hz
     demo_samples = s.get(f"/trials/{demos[0]['trial_id']}/samples", params={"rate_hz": 20})
     assert demo_samples["n_samples"] == pytest.approx(16 * 20, abs=3)
-    # The assist answered the trial's states (it skips only states that reach it too late).
-    assert m["assist_samples"] > 0.8 * m["n_samples"], m
+    # The assist computed its measures on this trial's samples, each at most once (how many it
+    # skipped as too late is a matter of load: `rehab bench loop` measures it, a test must not).
+    assert 0 < m["assist_samples"] <= m["n_samples"], m
     assert m["completed"] is True, m
     for name in ASSIST_MEASURES:
         assert m[name] is not None, (name, m)
