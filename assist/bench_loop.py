@@ -176,7 +176,7 @@ def _drive_gateway(core, args: argparse.Namespace, rt: RoundTrips, stop: threadi
                    "commands computed with a model", poll_s=0.02)
     except Exception as exc:  # noqa: BLE001 - measure anyway, and say so
         print(f"bench gateway {args.device_id}: {exc}", file=sys.stderr, flush=True)
-    trips0 = [0]
+    trips0: list[int] = []
 
     def safety(first: int, last: int) -> dict:
         from gateway.trials import assist_measures
@@ -185,12 +185,13 @@ def _drive_gateway(core, args: argparse.Namespace, rt: RoundTrips, stop: threadi
         rows = log.view() if log is not None else np.zeros((0, 22))
         rows = rows[(rows[:, 0] >= first) & (rows[:, 0] < last)] if rows.size else rows
         m = assist_measures(rows)
-        return {"watchdog_trips": core.safety.watchdog_trips - trips0[0],
+        return {"watchdog_trips": core.safety.watchdog_trips - trips0[0],  # over the window
                 "assist_dropouts": m["assist_dropouts"], "watchdog_dropouts": m["watchdog_dropouts"],
                 "max_assist_step_n": m["max_assist_step_n"], "window_samples": int(rows.shape[0])}
 
     def seq_now() -> int:
-        trips0[0] = core.safety.watchdog_trips  # read at the window's start (then at its end)
+        if not trips0:  # the first call opens the window: the trips counted from here
+            trips0.append(core.safety.watchdog_trips)
         return core.seq
 
     _window(Path(args.out), seq_now, args.warmup_s, args.seconds, rt, safety)

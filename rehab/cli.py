@@ -26,6 +26,7 @@ class Job:
 JOBS: tuple[Job, ...] = (
     Job("demo", "rehab.demo", "Run the paper's two experiments end to end and write a report."),
     Job("router", "wire.router_main", "Run a Zenoh router (no zenohd needed) on the configured endpoint."),
+    Job("pki", "wire.pki", "Clinic certificates for the bus: init a CA, issue/renew/list service certificates."),
     Job("gateway", "gateway.main", "Run the device gateway: the HD2 bridge or the MuJoCo stand-in, at 1 kHz."),
     Job("assist", "assist.main", "Run the edge assist service: model query + adaptive PID per state sample."),
     Job("learner", "learner.main", "Run the learner service: record trials, fit and version GMM models."),

@@ -1,0 +1,533 @@
+"""The secure bus on the real router: mTLS with a throwaway clinic PKI and the access control
+generated from the role table (wire.acl), enforced by a ``rehab router`` process.
+
+Topology: one ``rehab router --listen tls/127.0.0.1:PORT --tls-... --acl-devices hd2-1``
+process; the clients are zenoh sessions in this process, each with the certificate of one
+identity (``gateway-hd2-1``, ``assist-hd2-1``, ``learner``, ``api``, and the intruders
+``stranger`` — valid certificate of the clinic CA, unknown CN — and ``assist-hd2-2`` — a real
+role of a device this router does not serve). Loopback only, multicast scouting off. Every
+"nothing arrived" is checked while a legitimate sender's traffic, interleaved with the
+intruder's, does arrive (the positive control), never after a bare sleep.
+
+Also the real gateway process through the ACL'd router, and (``test_cost_of_tls_and_acl``,
+printed, never asserted) the latency of a 1 kHz put/echo round trip plain vs TLS+ACL::
+
+    .venv/bin/python -m pytest -q -s -p no:cacheprovider tests/integration/test_secure_bus.py -k cost
+    .venv/bin/python -m tests.integration.test_secure_bus    # the same measurement as JSON
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import statistics
+import struct
+import threading
+import time
+from datetime import datetime, timedelta, timezone
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from rehab.processes import ProcessGroup, cpu_seconds, free_port, wait_until
+from tests.integration.conftest import ROOT, ServiceProcess, wait_for
+from wire import encode_command, qos
+from wire.keys import Keys
+from wire.network import NetworkSettings, TlsSettings
+from wire.pki import CA_CERT, CA_KEY, issue, throwaway_pki
+from wire.rpc import PeerUnavailable, call
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+
+DEVICE = "hd2-1"
+KEYS = Keys("rehab", DEVICE)
+IDENTITIES = ["router", "gateway-hd2-1", "assist-hd2-1", "assist-hd2-2", "learner", "api", "stranger"]
+
+
+class SecureRouter:
+    """A ``rehab router`` process with TLS and the ACL for ``devices`` (or plain TCP)."""
+
+    def __init__(self, group: ProcessGroup, pki=None, devices=(DEVICE,)) -> None:
+        self.group, self.pki = group, pki
+        self.port = free_port()
+        scheme = "tls" if pki is not None else "tcp"
+        self.endpoint = f"{scheme}/127.0.0.1:{self.port}"
+        argv = ["router", "--listen", self.endpoint]
+        if pki is not None:
+            argv += pki.args("router")
+            if devices:
+                argv += ["--acl-devices", ",".join(devices)]
+        self.process = ServiceProcess(group, argv, "router-tls" if pki is not None else "router-tcp")
+        wait_for(lambda: "router listening on" in self.process.output() or not self.process.alive(),
+                 20.0, 0.05, "the router to listen")  # fmt: skip
+        assert self.process.alive(), self.process.output()
+
+    def stop(self) -> None:
+        self.process.stop()
+
+
+@pytest.fixture(scope="module")
+def bus(tmp_path_factory):
+    base = tmp_path_factory.mktemp("secure_bus")
+    pki = throwaway_pki(base / "pki", IDENTITIES)
+    other = throwaway_pki(base / "other-ca", ["assist-hd2-1", "api"])  # same CNs, another CA
+    group = ProcessGroup(base / "logs", cwd=ROOT)
+    router = SecureRouter(group, pki)
+    router.other_pki = other
+    yield router
+    group.stop_all(timeout_s=5.0)
+
+
+def open_as(endpoint: str, tls, timeout_s: float = 15.0):
+    """A client session with ``tls`` that is connected to the router (bounded, polled)."""
+    session = NetworkSettings(connect=(endpoint,), tls=tls).open_session()
+    wait_for(lambda: session.info.routers_zid(), timeout_s, 0.02, "the client to reach the router")
+    return session
+
+
+@pytest.fixture
+def clients(bus):
+    """``clients(cn)``: a connected session with the certificate of ``cn`` (closed after)."""
+    opened: list = []
+
+    def make(cn: str):
+        session = open_as(bus.endpoint, bus.pki.tls(cn))
+        opened.append(session)
+        return session
+
+    yield make
+    for session in opened:
+        session.close()
+
+
+def _text(sample) -> str:
+    return sample.payload.to_bytes().decode(errors="replace")
+
+
+def _no_connection(cfg, settle_s: float = 2.0) -> bool:
+    """True if a session with ``cfg`` never reaches a router within ``settle_s``: either
+    ``zenoh.open`` gives up (finite connect timeout) or the session stays routerless."""
+    try:
+        session = zenoh.open(cfg)
+    except zenoh.ZError:
+        return True
+    try:
+        deadline = time.monotonic() + settle_s
+        while time.monotonic() < deadline:
+            if session.info.routers_zid():
+                return False
+            time.sleep(0.05)
+        return True
+    finally:
+        session.close()
+
+
+def _raw_config(entries: dict):
+    cfg = zenoh.Config()
+    for key, value in entries.items():
+        cfg.insert_json5(key, json.dumps(value))
+    return cfg
+
+
+# -- (a) who can connect ------------------------------------------------------------------
+def test_only_certificates_of_the_clinic_ca_connect(bus):
+    base = {"mode": "client", "scouting/multicast/enabled": False, "connect/timeout_ms": 2000}
+    no_cert = _raw_config({**base, "connect/endpoints": [bus.endpoint],
+                           "transport/link/tls": {"root_ca_certificate": str(bus.pki.ca)}})  # fmt: skip
+    plain_tcp = _raw_config({**base, "connect/endpoints": [f"tcp/127.0.0.1:{bus.port}"]})
+    other_ca = NetworkSettings(connect=(bus.endpoint,), tls=bus.other_pki.tls("assist-hd2-1"),
+                               connect_timeout_ms=2000).to_zenoh_config()  # fmt: skip
+    # trusts the router (our CA) but presents another CA's certificate of a granted CN
+    other_cert, other_key = bus.other_pki.paths("api")
+    mixed = _raw_config({**base, "connect/endpoints": [bus.endpoint], "transport/link/protocols": ["tls"],
+                         "transport/link/tls": {"root_ca_certificate": str(bus.pki.ca), "enable_mtls": True,
+                                                "connect_certificate": str(other_cert),
+                                                "connect_private_key": str(other_key)}})  # fmt: skip
+    # a certificate of the clinic CA, of a granted CN, that has expired
+    expired_dir = Path(str(bus.pki.directory) + "-expired")
+    expired_dir.mkdir(exist_ok=True)
+    for name in (CA_CERT, CA_KEY):
+        shutil.copy(bus.pki.directory / name, expired_dir / name)
+    cert, key = issue(expired_dir, "api", ["127.0.0.1"], start=datetime.now(timezone.utc) - timedelta(days=3), days=1)
+    expired = NetworkSettings(connect=(bus.endpoint,), tls=TlsSettings(str(bus.pki.ca), str(cert), str(key)),
+                              connect_timeout_ms=2000).to_zenoh_config()  # fmt: skip
+    for name, cfg in [("no certificate", no_cert), ("plain tcp", plain_tcp), ("another CA", other_ca),
+                      ("another CA's client cert", mixed), ("an expired certificate", expired)]:
+        assert _no_connection(cfg), f"a client with {name} reached the router"
+    # zenoh #2425: the listener must still accept valid clients after failed handshakes
+    session = open_as(bus.endpoint, bus.pki.tls("api"), timeout_s=10.0)
+    try:
+        assert session.info.routers_zid()
+    finally:
+        session.close()
+
+
+# -- (b) commands -------------------------------------------------------------------------
+def test_only_the_devices_assist_commands_its_gateway(clients):
+    gateway = clients("gateway-hd2-1")
+    got: list[str] = []
+    lock = threading.Lock()
+
+    def on_command(sample):
+        with lock:
+            got.append(_text(sample))
+
+    gateway.declare_subscriber(KEYS.command, on_command)
+    senders = ["assist-hd2-1", "stranger", "assist-hd2-2", "api", "learner"]
+    sessions = {cn: clients(cn) for cn in senders}
+    pubs = {cn: s.declare_publisher(KEYS.command) for cn, s in sessions.items()}
+    # the subscription has reached the assist (positive control), probing until it has
+    wait_for(lambda: pubs["assist-hd2-1"].put(b"assist-hd2-1:probe") or got, 10.0, 0.05,
+             "the assist's command to reach the gateway")  # fmt: skip
+    force = [12.0, 0.0, 0.0]  # the issue's example: a 12 N command
+    rounds = 60
+    for i in range(rounds):
+        for cn in senders:
+            payload = f"{cn}:{i}:".encode() + encode_command(i, time.time_ns(), i, force, 0, 1, DEVICE,
+                                                              1, "door", 7, 0.012)  # fmt: skip
+            pubs[cn].put(payload)
+            if cn != "assist-hd2-1":
+                sessions[cn].put(KEYS.command, payload)  # without a declared publisher too
+        time.sleep(0.001)
+    wait_for(lambda: any(g.startswith(f"assist-hd2-1:{rounds - 1}:") for g in got), 10.0, 0.02,
+             "every round of the assist's commands")  # fmt: skip
+    with lock:
+        by_sender = {g.split(":", 1)[0] for g in got}
+        legit = sum(g.startswith("assist-hd2-1:") for g in got)
+    assert by_sender == {"assist-hd2-1"}, f"commands from {by_sender - {'assist-hd2-1'}} reached the gateway"
+    assert legit >= rounds
+
+
+# -- (c) control queries ------------------------------------------------------------------
+def test_only_the_api_reaches_device_and_learner_control(clients):
+    gateway, learner = clients("gateway-hd2-1"), clients("learner")
+    asked: list[str] = []
+
+    def serve(name):
+        def on_query(query):
+            asked.append(f"{name}<-{query.payload.to_bytes().decode() if query.payload else ''}")
+            query.reply(query.key_expr, name.encode())
+
+        return on_query
+
+    gateway.declare_queryable(KEYS.control, serve("control"))
+    gateway.declare_queryable(KEYS.trials, serve("trial"))
+    learner.declare_queryable(KEYS.learner_control, serve("learner"))
+    api = clients("api")
+
+    def answers(session, key, who):
+        return [r.ok.payload.to_bytes().decode() for r in session.get(key, payload=who.encode(), timeout=1.0)
+                if r.ok is not None]  # fmt: skip
+
+    wait_for(lambda: answers(api, KEYS.control, "api") == ["control"], 10.0, 0.05, "the api's estop to be answered")
+    assert answers(api, KEYS.learner_control, "api") == ["learner"]
+    for cn in ("stranger", "assist-hd2-1", "assist-hd2-2", "learner", "gateway-hd2-1"):
+        session = clients(cn)  # a session of its own: a session's own queryables answer locally
+        assert answers(session, KEYS.control, cn) == [], f"{cn} got an answer from the device's control"
+        assert answers(session, KEYS.learner_control, cn) == [], f"{cn} reached the learner's control"
+    # patient data: only the learner (and the device's own assist) read trial records
+    assert answers(clients("stranger"), KEYS.trial(1), "stranger") == []
+    assert answers(learner, KEYS.trial(1), "learner") == ["trial"]
+    assert answers(clients("assist-hd2-1"), KEYS.trial(1), "assist-hd2-1") == ["trial"]
+    # the same through the wire's RPC (what the services call): a stranger's e-stop goes nowhere
+    with pytest.raises(PeerUnavailable):
+        call(clients("stranger"), KEYS.control, "estop", {}, timeout_s=1.0)
+    queried_by = {a.split("<-", 1)[1] for a in asked if a.startswith(("control", "learner"))}
+    assert queried_by == {"api"}, f"queries from {queried_by - {'api'}} reached a queryable"
+
+
+# -- (d) model announcements --------------------------------------------------------------
+def test_only_the_learner_announces_and_serves_models(clients):
+    assist = clients("assist-hd2-1")
+    got: list[str] = []
+    assist.declare_subscriber("rehab/models/*/current", lambda s: got.append(_text(s)))
+    learner, stranger = clients("learner"), clients("stranger")
+    wait_for(lambda: learner.put(KEYS.model_current("door"), b"learner:probe") or got, 10.0, 0.05,
+             "the learner's announcement to reach the assist")  # fmt: skip
+    rounds = 40
+    for i in range(rounds):
+        stranger.put(KEYS.model_current("door"), f"stranger:{i}".encode())
+        learner.put(KEYS.model_current("door"), f"learner:{i}".encode())
+        time.sleep(0.001)
+    wait_for(lambda: f"learner:{rounds - 1}" in got, 10.0, 0.02, "the learner's last announcement")
+    assert {g.split(":", 1)[0] for g in got} == {"learner"}
+    # a stranger's queryable cannot answer the assist's model fetch; the learner's can
+    stranger.declare_queryable(KEYS.model_current("door"), lambda q: q.reply(q.key_expr, b"stranger"))
+    stranger.declare_queryable(KEYS.model_versions("door"), lambda q: q.reply(q.key_expr, b"stranger"))
+    learner.declare_queryable("rehab/models/*/current", lambda q: q.reply(KEYS.model_current("door"), b"learner"))
+
+    def answers(key):
+        return sorted(r.ok.payload.to_bytes().decode() for r in assist.get(key, timeout=1.0) if r.ok is not None)
+
+    wait_for(lambda: answers("rehab/models/*/current") == ["learner"], 10.0, 0.05, "the learner's answer")
+    assert answers(KEYS.model_current("door")) == ["learner"]
+    assert answers(KEYS.model_version("door", "abc")) == []
+
+
+# -- (e) reading a patient's stream -------------------------------------------------------
+def test_a_stranger_cannot_read_a_devices_state(clients):
+    learner, stranger, other_assist = clients("learner"), clients("stranger"), clients("assist-hd2-2")
+    learned: list[str] = []
+    leaked: list[str] = []
+    learner.declare_subscriber(KEYS.all_devices("state"), lambda s: learned.append(_text(s)))
+    for key in (KEYS.state, KEYS.all_devices("state"), "rehab/**", "**"):
+        stranger.declare_subscriber(key, lambda s, key=key: leaked.append(f"stranger@{key}"))
+    other_assist.declare_subscriber(KEYS.state, lambda s: leaked.append("assist-hd2-2"))
+    gateway = clients("gateway-hd2-1")
+    pub = qos.declare_publisher(gateway, KEYS.state, "state")  # the gateway's own QoS
+    seq = iter(range(1_000_000))
+    wait_for(lambda: pub.put(f"state:{next(seq)}".encode()) or len(learned) >= 100, 15.0, 0.002,
+             "100 states to reach the learner")  # fmt: skip
+    assert leaked == [], f"states leaked to {sorted(set(leaked))}"
+
+
+# -- liveliness (zenoh #1562 reported tokens passing a deny-all ACL) ------------------------
+def test_liveliness_tokens_are_filtered_by_the_acl(clients):
+    api = clients("api")
+    seen: list[str] = []
+    api.liveliness().declare_subscriber("rehab/alive/**", lambda s: seen.append(f"{s.kind}:{s.key_expr}"),
+                                        history=True)  # fmt: skip
+    stranger = clients("stranger")
+    fake = [stranger.liveliness().declare_token(k) for k in
+            (KEYS.alive("gateway", DEVICE), KEYS.alive("learner", "evil"), KEYS.alive("assist", DEVICE))]
+    learner = clients("learner")
+    learner_token = learner.liveliness().declare_token(KEYS.alive("learner", "learner-1"))
+    wait_for(lambda: any(s.endswith("rehab/alive/learner/learner-1") for s in seen), 10.0, 0.02,
+             "the learner's token at the api")  # fmt: skip
+    present = {str(r.ok.key_expr) for r in api.liveliness().get("rehab/alive/**", timeout=1.0) if r.ok}
+    assert present == {"rehab/alive/learner/learner-1"}, present
+    assert not any("gateway" in s or "evil" in s or "assist" in s for s in seen), seen
+    # the stranger cannot observe others' tokens (it sees only its own, locally)
+    observed = {str(r.ok.key_expr) for r in stranger.liveliness().get("rehab/alive/**", timeout=1.0) if r.ok}
+    assert "rehab/alive/learner/learner-1" not in observed
+    # the real gateway's token does arrive
+    gateway = clients("gateway-hd2-1")
+    gateway.liveliness().declare_token(KEYS.alive("gateway", DEVICE))
+    wait_for(lambda: any(s.endswith(f"rehab/alive/gateway/{DEVICE}") for s in seen), 10.0, 0.02,
+             "the gateway's token at the api")  # fmt: skip
+    for token in fake + [learner_token]:
+        token.undeclare()
+
+
+# -- the real gateway process through the ACL'd router --------------------------------------
+def test_the_real_gateway_service_through_the_acl(bus, clients):
+    gateway = ServiceProcess(bus.group, ["gateway", "--device", "sim", "--device-id", DEVICE,
+                                         "--connect", bus.endpoint, *bus.pki.args("gateway-hd2-1")],
+                             "gateway-hd2-1")  # fmt: skip
+    try:
+        learner, api, stranger = clients("learner"), clients("api"), clients("stranger")
+        states: list[int] = []
+        stolen: list[int] = []
+        learner.declare_subscriber(KEYS.all_devices("state"), lambda s: states.append(1))
+        stranger.declare_subscriber(KEYS.state, lambda s: stolen.append(1))
+        wait_for(lambda: len(states) >= 50 or not gateway.alive(), 30.0, 0.05,
+                 "the gateway's states at a learner subscriber")  # fmt: skip
+        assert gateway.alive(), gateway.output()
+        status = call(api, KEYS.control, "status", {}, timeout_s=2.0)
+        assert status["device_id"] == DEVICE and not status["estop_latched"]
+        with pytest.raises(PeerUnavailable):
+            call(stranger, KEYS.control, "estop", {}, timeout_s=1.0)
+        with pytest.raises(PeerUnavailable):
+            call(stranger, KEYS.control, "start_trial", {"task": "door"}, timeout_s=1.0)
+        # a stranger's well-formed 12 N commands; then the assist's garbage, which must arrive
+        for i in range(50):
+            stranger.put(KEYS.command, encode_command(i + 1, time.time_ns(), i, [12.0, 0.0, 0.0], 0, 1,
+                                                      DEVICE, 0, "door", 99, 0.012))  # fmt: skip
+        assist = clients("assist-hd2-1")
+
+        def garbage_counted():
+            assist.put(KEYS.command, b"\xc1 not msgpack")
+            return call(api, KEYS.control, "status", {}, timeout_s=2.0)["commands_invalid"] > 0
+
+        wait_for(garbage_counted, 15.0, 0.1, "the assist's command to reach the real gateway")
+        after = call(api, KEYS.control, "status", {}, timeout_s=2.0)
+        assert after["commands_received"] == 0, "a stranger's command reached the gateway"
+        assert not after["estop_latched"], "a stranger latched the e-stop"
+        assert stolen == []
+    finally:
+        gateway.stop()
+
+
+def _door_package(seed: int = 0):
+    """A door ModelPackage fitted on synthetic demonstrations (as in test_assist_loop)."""
+    from learner import ImpedanceModel
+    from learner.model_package import ModelPackage
+    from learner.synthetic import door_demonstrations
+    from simulator.people import NOMINAL_DAMPING_N_S_M, NOMINAL_STIFFNESS_N_M
+
+    demos = door_demonstrations(n_trials=3, seed=seed, stiffness_n_m=NOMINAL_STIFFNESS_N_M,
+                                damping_n_s_m=NOMINAL_DAMPING_N_S_M)  # fmt: skip
+    model = ImpedanceModel(n_components=6).fit(demos)
+    return ModelPackage(task="door", axes=(0,), stiffness_n_m=NOMINAL_STIFFNESS_N_M,
+                        damping_n_s_m=NOMINAL_DAMPING_N_S_M, model_blob=model.to_bytes(),
+                        metadata={"n_components": model.n_components_, "seed": seed,
+                                  "created_at": time.time()})  # fmt: skip
+
+
+@pytest.mark.slow
+def test_gateway_assist_and_learner_work_through_the_acl(bus, clients, tmp_path):
+    """The role table covers what the real services declare: with every service on its own
+    certificate, the assist fetches the learner's model, its commands are applied by the
+    gateway in an assisted trial started by the api, and the learner records the trial."""
+    from learner.registry import ModelRegistry
+    from wire import ServiceStatus
+    from wire.messages import DecodeCounters
+
+    data_dir = tmp_path / "learner"
+    package = _door_package(0)
+    registry = ModelRegistry(data_dir / "models")
+    registry.promote("door", registry.add(package, metadata=package.metadata).version_id)
+    ep = bus.endpoint
+    procs = [
+        ServiceProcess(bus.group, ["learner", "--data", str(data_dir), "--connect", ep,
+                                   *bus.pki.args("learner")], "learner"),
+        ServiceProcess(bus.group, ["gateway", "--device", "sim", "--device-id", DEVICE, "--task", "door",
+                                   "--connect", ep, *bus.pki.args("gateway-hd2-1")], "gateway"),
+        ServiceProcess(bus.group, ["assist", "--device-id", DEVICE, "--connect", ep,
+                                   *bus.pki.args("assist-hd2-1")], "assist"),
+    ]  # fmt: skip
+    try:
+        api = clients("api")
+
+        def check():
+            for proc in procs:
+                assert proc.alive(), f"{proc.name} died:\n{proc.output()[-3000:]}"
+
+        statuses: list = []
+        counters = DecodeCounters()
+        api.declare_subscriber(KEYS.assist_status, lambda s: statuses.append(
+            counters.try_decode(s.payload.to_bytes(), ServiceStatus)))  # fmt: skip
+        for service, instance in (("learner", "learner-1"), ("gateway", DEVICE), ("assist", DEVICE)):
+            wait_for(lambda: check() or list(api.liveliness().get(KEYS.alive(service, instance), timeout=1.0)),
+                     60, 0.1, f"the {service}'s liveliness token at the api")  # fmt: skip
+        wait_for(lambda: check() or any(st is not None and "door" in st.counters.get("models", {})
+                                        for st in statuses[-3:]),
+                 60, 0.1, "the assist to load the learner's door model through the ACL")  # fmt: skip
+        call(api, KEYS.control, "stop_trial", {}, 5.0)
+        reply = call(api, KEYS.control, "start_trial", {
+            "task": "door", "person": "patient-1", "phase": "reproduction", "assist": True, "seed": 1,
+            "duration_s": 30.0, "end_on_success": False, "session_id": "s-secure"}, 5.0)  # fmt: skip
+        assert reply["trial_id"] >= 1
+        wait_for(lambda: check() or call(api, KEYS.control, "status", {}, 5.0)["commands_applied"] > 50,
+                 60, 0.2, "the assist's commands to be applied by the gateway")  # fmt: skip
+        call(api, KEYS.control, "stop_trial", {}, 5.0)
+        wait_for(lambda: check() or call(api, KEYS.learner_control, "trials", {"session_id": "s-secure"},
+                                         5.0)["trials"],
+                 60, 0.2, "the learner to record the trial")  # fmt: skip
+        for proc in procs:
+            assert "Traceback" not in proc.output(), proc.output()[-3000:]
+    finally:
+        for proc in reversed(procs):
+            proc.stop()
+
+
+# -- what TLS + ACL cost (printed, never asserted) ---------------------------------------
+def _round_trips(endpoint: str, tls_a, tls_b, n: int, rate_hz: float = 1000.0) -> list[float]:
+    """``n`` put/echo round trips at ``rate_hz`` between two clients via the router (µs)."""
+    settings_a = NetworkSettings(connect=(endpoint,), tls=tls_a)
+    settings_b = NetworkSettings(connect=(endpoint,), tls=tls_b)
+    a, b = settings_a.open_session(), settings_b.open_session()
+    try:
+        wait_until(lambda: a.info.routers_zid() and b.info.routers_zid(), 10.0, "both clients")
+        to_b = a.declare_publisher(KEYS.command, **qos.COMMAND.kwargs())  # assist -> gateway
+        to_a = b.declare_publisher(KEYS.state, **qos.STATE.kwargs())  # gateway -> assist
+        b.declare_subscriber(KEYS.command, zenoh.handlers.Callback(
+            lambda s: to_a.put(s.payload.to_bytes()), indirect=False))  # fmt: skip
+        rtts: list[float] = []
+
+        warmed = threading.Event()
+
+        def on_echo(sample):
+            raw = sample.payload.to_bytes()
+            if len(raw) == 8:  # a warm-up probe
+                warmed.set()
+                return
+            rtts.append((time.perf_counter() - struct.unpack("<d", raw[:8])[0]) * 1e6)
+
+        a.declare_subscriber(KEYS.state, zenoh.handlers.Callback(on_echo, indirect=False))
+        wait_until(lambda: to_b.put(struct.pack("<d", time.perf_counter())) or warmed.is_set(), 10.0,
+                   "the echo")  # fmt: skip
+        period = 1.0 / rate_hz
+        next_t = time.perf_counter()
+        for _ in range(n):
+            next_t += period
+            while (delay := next_t - time.perf_counter()) > 0:
+                time.sleep(delay)
+            to_b.put(struct.pack("<d", time.perf_counter()) + b"\0" * 56)  # ~a state message
+        # the 1 kHz path is best effort (DROP): wait for the echoes still in flight, not for all
+        last, quiet_since = -1, time.monotonic()
+        while len(rtts) < n and time.monotonic() - quiet_since < 1.0:
+            if len(rtts) != last:
+                last, quiet_since = len(rtts), time.monotonic()
+            time.sleep(0.02)
+        return list(rtts)
+    finally:
+        a.close()
+        b.close()
+
+
+def _pct(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
+def measure_cost(base: Path, n: int = 3000, blocks: int = 3) -> dict:
+    """Plain TCP router vs TLS+ACL router, same run, alternating blocks of ``n`` round trips."""
+    pki = throwaway_pki(base / "pki", ["router", "gateway-hd2-1", "assist-hd2-1"])
+    group = ProcessGroup(base / "logs", cwd=ROOT)
+    try:
+        plain = SecureRouter(group, None)
+        secure = SecureRouter(group, pki)
+        results: dict[str, list[float]] = {"plain_tcp": [], "tls_acl": []}
+        sent: dict[str, int] = {"plain_tcp": 0, "tls_acl": 0}
+        per_block: dict[str, list] = {"plain_tcp": [], "tls_acl": []}
+        router_cpu: dict[str, float] = {"plain_tcp": 0.0, "tls_acl": 0.0}
+        setup: dict[str, list[float]] = {"plain_tcp": [], "tls_acl": []}
+        for _ in range(blocks):
+            for name, router, tls_a, tls_b in (
+                    ("plain_tcp", plain, None, None),
+                    ("tls_acl", secure, pki.tls("assist-hd2-1"), pki.tls("gateway-hd2-1"))):  # fmt: skip
+                t0 = time.perf_counter()
+                s = NetworkSettings(connect=(router.endpoint,), tls=tls_a).open_session()
+                wait_until(lambda: s.info.routers_zid(), 10.0, "connect")
+                setup[name].append((time.perf_counter() - t0) * 1e3)
+                s.close()
+                cpu0 = cpu_seconds(router.process.pid)
+                block = _round_trips(router.endpoint, tls_a, tls_b, n)
+                router_cpu[name] += cpu_seconds(router.process.pid) - cpu0
+                results[name] += block
+                sent[name] += n
+                per_block[name].append(f"{_pct(block, 0.5):.0f}/{_pct(block, 0.99):.0f}" if block else "-")
+    finally:
+        group.stop_all(timeout_s=5.0)
+    out: dict = {"rate_hz": 1000, "round_trips_each": n * blocks, "payload_bytes": 64}
+    for name, rtts in results.items():
+        out[name] = {"p50_us": round(_pct(rtts, 0.50), 1), "p99_us": round(_pct(rtts, 0.99), 1),
+                     "mean_us": round(statistics.fmean(rtts), 1), "n": len(rtts),
+                     "lost": round(1 - len(rtts) / sent[name], 4),
+                     "within_1ms": round(sum(r < 1000 for r in rtts) / len(rtts), 4),
+                     "connect_ms": round(statistics.median(setup[name]), 1),
+                     "blocks_p50_p99_us": per_block[name],
+                     # two messages per round trip pass the router
+                     "router_cpu_us_per_msg": round(router_cpu[name] / (2 * sent[name]) * 1e6, 1)}  # fmt: skip
+    out["ratio_p50"] = round(out["tls_acl"]["p50_us"] / out["plain_tcp"]["p50_us"], 2)
+    out["ratio_p99"] = round(out["tls_acl"]["p99_us"] / out["plain_tcp"]["p99_us"], 2)
+    return out
+
+
+@pytest.mark.slow
+def test_cost_of_tls_and_acl(tmp_path):
+    figures = measure_cost(tmp_path, n=2000, blocks=2)
+    print("\nTLS+ACL vs plain TCP, 1 kHz put/echo via the router:", json.dumps(figures, indent=2))
+    assert figures["plain_tcp"]["n"] > 0 and figures["tls_acl"]["n"] > 0  # it ran; no time asserted
+
+
+if __name__ == "__main__":
+    import sys
+    import tempfile
+
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 3000
+    blocks = int(sys.argv[2]) if len(sys.argv) > 2 else 3
+    with tempfile.TemporaryDirectory() as tmp:
+        print(json.dumps(measure_cost(Path(tmp), n=n, blocks=blocks), indent=2))
