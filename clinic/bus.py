@@ -279,6 +279,10 @@ class ClinicBus(Protocol):
 
     # Optional: ``on_job_ended(callback: JobEndedCallback)`` — a bus that watches the jobs it
     # started calls back when one ends, so a session leaves 'training' without client polling.
+    # Optional: ``device_history(device_id) -> clinic.state_machine.DeviceHistory | None`` — the
+    # device's last liveliness loss and the statuses around it, times on ``time.monotonic()``. A
+    # bus that has it lets the service end trials whose device was lost (``device_lost`` when
+    # it came back without the trial, ``interrupted`` when it did not come back in time).
 
     # telemetry ---------------------------------------------------------------------------------
     def telemetry(self, device_id: str, max_rate_hz: float) -> AsyncIterator[dict[str, Any]]:

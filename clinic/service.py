@@ -13,6 +13,17 @@ Restart recovery (decided): a trial still ``running`` when the service starts is
 recorded), and its device is asked to stop it; the *session keeps its state*, so earlier finished
 demonstrations stay usable and the therapist simply repeats the interrupted trial. A session in
 ``training`` stays there and is reconciled with the learner's job on the next read.
+
+Device loss (issue 12): when a bus offers ``device_history`` and ``on_device_lost`` (ZenohBus
+does), a loss of a device's liveliness starts a reconciler thread that, every
+``reconcile_every_s``, applies :func:`clinic.state_machine.reconcile_trial` to the running
+trials of the lost devices: a trial whose device came back without it (restarted gateway, or a
+status naming another trial) ends ``aborted`` with reason ``device_lost``; one whose device is
+not back within ``device_lost_deadline_s`` (env ``REHAB_API_DEVICE_LOST_DEADLINE_S``, default
+30 s) ends ``aborted`` with reason ``interrupted``; a blip (the same gateway process still runs
+the trial) changes nothing. The reason is also ``metrics['end_reason']``, as for device ends; a
+demonstration ended so has its recording refused. The session keeps its state and accepts the
+next trial, as after a service restart (which aborts running trials at start-up, see above).
 """
 
 from __future__ import annotations
@@ -20,7 +31,9 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
 import secrets
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -34,7 +47,21 @@ from clinic.errors import Conflict, Invalid, NotFound, Unavailable
 from clinic.repositories import JobRepo, ModelCacheRepo, PeopleRepo, SessionRepo, TrialRepo
 from clinic.tasks import TASKS, validate_parameters
 
-__all__ = ["SessionService", "utc_now"]
+__all__ = ["SessionService", "utc_now", "DEFAULT_DEVICE_LOST_DEADLINE_S"]
+
+#: How long a lost device may stay away before its running trial ends 'interrupted'.
+DEFAULT_DEVICE_LOST_DEADLINE_S = 30.0
+
+
+def _deadline_from_env() -> float:
+    raw = os.environ.get("REHAB_API_DEVICE_LOST_DEADLINE_S", "")
+    try:
+        value = float(raw) if raw else DEFAULT_DEVICE_LOST_DEADLINE_S
+    except ValueError:
+        logging.getLogger("clinic.service").warning("REHAB_API_DEVICE_LOST_DEADLINE_S=%r is not a number; using %s s", raw,
+                     DEFAULT_DEVICE_LOST_DEADLINE_S)
+        return DEFAULT_DEVICE_LOST_DEADLINE_S
+    return value if math.isfinite(value) and value > 0 else DEFAULT_DEVICE_LOST_DEADLINE_S
 
 log = logging.getLogger("clinic.service")
 
@@ -77,16 +104,35 @@ class SessionService:
     """Sessions, trials and training jobs over a :class:`Database` and a :class:`ClinicBus`."""
 
     def __init__(self, db: Database, bus: busmod.ClinicBus, *, min_demonstrations: int,
-                 clock: Callable[[], str] = utc_now) -> None:
+                 clock: Callable[[], str] = utc_now, device_lost_deadline_s: float | None = None,
+                 reconcile_every_s: float = 0.25,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
         self.db, self.bus, self.clock = db, bus, clock
         self.min_demonstrations = min_demonstrations
+        self.device_lost_deadline_s = (_deadline_from_env() if device_lost_deadline_s is None
+                                       else float(device_lost_deadline_s))
+        self.reconcile_every_s, self.monotonic = reconcile_every_s, monotonic
         self._events = ThreadPoolExecutor(max_workers=1, thread_name_prefix="clinic-events")
+        self._born = monotonic()
+        self._since: dict[str, float] = {}  # running trial -> its start or last blip (monotonic)
+        self._reconcile_lock = threading.Lock()
+        self._reconciler: threading.Thread | None = None
+        self._losses = 0  # device losses reported by the bus (wakes/keeps the reconciler)
+        self._closing = threading.Event()
         bus.on_trial_ended(self.on_trial_ended)
         on_job_ended = getattr(bus, "on_job_ended", None)  # optional (see clinic.bus)
         if on_job_ended is not None:
             on_job_ended(self.on_job_ended)
+        on_device_lost = getattr(bus, "on_device_lost", None)  # optional (see clinic.bus)
+        if on_device_lost is not None and getattr(bus, "device_history", None) is not None:
+            on_device_lost(self.on_device_lost)
 
     def close(self) -> None:
+        self._closing.set()
+        with self._reconcile_lock:
+            reconciler = self._reconciler
+        if reconciler is not None and reconciler is not threading.current_thread():
+            reconciler.join(timeout=5.0)
         self._events.shutdown(wait=True, cancel_futures=False)
 
     def drain(self, timeout_s: float = 5.0) -> None:
@@ -190,6 +236,7 @@ class SessionService:
                      "controller": controller}
             TrialRepo(conn).add(trial)
             SessionRepo(conn).update(session_id, self.clock(), state=new_state.value)
+        self._since[trial_id] = self.monotonic()
         request = busmod.TrialRequest(
             trial_id=trial_id, session_id=session_id, task=session["task"], kind=kind.value,
             person=trial["person"], impairment=trial["impairment"], assist=assist,
@@ -201,6 +248,7 @@ class SessionService:
                 self.bus.start_recording(session["device_id"], session_id, trial_id)
             ref = self.bus.start_trial(session["device_id"], request)
         except busmod.BusError as exc:
+            self._since.pop(trial_id, None)
             self._undo_start(session, trial_id, kind)
             raise bus_error(exc) from None
         if ref.device_trial_id is not None:
@@ -271,6 +319,7 @@ class SessionService:
             applied = TrialRepo(conn).end(event.trial_id, status.value, event.reason,
                                           _json_safe(dict(event.metrics)), self.clock())
             trial = TrialRepo(conn).get(event.trial_id)
+        self._since.pop(event.trial_id, None)
         if not applied:
             log.warning("ignoring end of trial %s (not running here: %s)", event.trial_id,
                         trial["status"] if trial else "unknown")
@@ -285,6 +334,94 @@ class SessionService:
                 accepted, reason = False, f"learner did not confirm the recording: {exc.reason}"
             with self.db.transaction() as conn:
                 TrialRepo(conn).set_recording(event.trial_id, accepted, reason, recording_id)
+
+    # ---------------------------------------------------------------- device loss
+    def on_device_lost(self, device_id: str) -> None:
+        """Bus callback (any thread): a device lost its liveliness; reconcile until it settles."""
+        with self._reconcile_lock:
+            self._losses += 1
+            if self._closing.is_set() or (self._reconciler is not None and self._reconciler.is_alive()):
+                return
+            self._reconciler = threading.Thread(target=self._reconcile_loop, daemon=True,
+                                                name="clinic-reconcile")
+            self._reconciler.start()
+        log.info("device %s lost its liveliness: reconciling its running trials", device_id)
+
+    def _reconcile_loop(self) -> None:
+        while not self._closing.wait(self.reconcile_every_s):
+            with self._reconcile_lock:
+                losses = self._losses
+            try:
+                pending = self._reconcile_once(self.monotonic())[1]
+            except Exception:  # noqa: BLE001 - keep reconciling; a database hiccup passes
+                log.exception("reconciling trials of lost devices failed")
+                pending = True
+            with self._reconcile_lock:
+                if not pending and losses == self._losses:
+                    self._reconciler = None
+                    return
+
+    def reconcile_trials(self, now_s: float | None = None) -> dict[str, sm.Reconciliation]:
+        """Apply :func:`clinic.state_machine.reconcile_trial` to every running trial once; ends
+        the lost ones. Returns each running trial's decision (the reconciler calls this)."""
+        return self._reconcile_once(self.monotonic() if now_s is None else now_s)[0]
+
+    def _reconcile_once(self, now_s: float) -> tuple[dict[str, sm.Reconciliation], bool]:
+        history_of = getattr(self.bus, "device_history", None)
+        if history_of is None:
+            return {}, False
+        with self.db.connect() as conn:
+            running = TrialRepo(conn).running()
+        decisions: dict[str, sm.Reconciliation] = {}
+        pending = False
+        histories: dict[str, sm.DeviceHistory | None] = {}
+        for trial in running:
+            device = trial["device_id"]
+            if device not in histories:
+                histories[device] = history_of(device)
+            history = histories[device]
+            since = self._since.setdefault(trial["trial_id"], self._born)
+            decision = sm.reconcile_trial(trial["device_trial_id"], since, history, now_s,
+                                          self.device_lost_deadline_s)
+            decisions[trial["trial_id"]] = decision
+            if decision is sm.Reconciliation.BLIP:
+                self._since[trial["trial_id"]] = history.lost_at_s
+                log.info("trial %s kept: device %s came back still running it", trial["trial_id"],
+                         device)
+            elif decision in (sm.Reconciliation.DEVICE_LOST, sm.Reconciliation.INTERRUPTED):
+                self._end_lost(trial, decision, history, now_s)
+            elif history is not None and history.lost_at_s is not None and history.lost_at_s > since:
+                pending = True  # lost, not decided yet
+        return decisions, pending
+
+    def _end_lost(self, trial: dict, decision: sm.Reconciliation, history: sm.DeviceHistory,
+                  now_s: float) -> None:
+        trial_id, reason = trial["trial_id"], decision.value
+        if decision is sm.Reconciliation.DEVICE_LOST:
+            detail = (f"device {trial['device_id']} lost its liveliness and came back without "
+                      f"trial #{trial['device_trial_id']} running")
+        else:
+            detail = (f"device {trial['device_id']} lost its liveliness and was not back within "
+                      f"{self.device_lost_deadline_s:g} s")
+        metrics = {"end_reason": reason, "end_detail": detail,
+                   "device_away_s": round(max(0.0, now_s - history.lost_at_s), 3)}
+        with self.db.transaction() as conn:
+            applied = TrialRepo(conn).end(trial_id, sm.TrialStatus.ABORTED.value, reason, metrics,
+                                          self.clock())
+            if applied and trial["kind"] == sm.TrialKind.DEMONSTRATION:
+                TrialRepo(conn).set_recording(trial_id, False, f"{reason}: {detail}; repeat the "
+                                              "demonstration")
+        self._since.pop(trial_id, None)
+        if not applied:
+            return  # its own end was applied meanwhile
+        log.warning("trial %s of session %s ended '%s': %s", trial_id, trial["session_id"], reason,
+                    detail)
+        forget = getattr(self.bus, "forget_trial", None)
+        if forget is not None:
+            forget(trial_id)
+        if decision is sm.Reconciliation.INTERRUPTED:
+            # the device may come back still running it: ask it to stop (quietly: it is offline)
+            self._events.submit(self._stop_quietly, trial["device_id"], trial_id)
 
     def recover_after_restart(self) -> list[dict]:
         """Abort trials left running by a previous process (see the module docstring)."""

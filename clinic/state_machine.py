@@ -40,6 +40,11 @@ __all__ = [
     "check_start_reproduction",
     "check_train",
     "check_complete",
+    "StatusSample",
+    "DeviceHistory",
+    "Reconciliation",
+    "reconcile_trial",
+    "gateway_restarted",
 ]
 
 
@@ -199,3 +204,82 @@ def check_complete(state: SessionState, trials: Iterable[TrialSummary]) -> Sessi
     new = next_state(state, SessionEvent.COMPLETE)
     _refuse_if_running(trials, "complete the session")
     return new
+
+
+# ---------------------------------------------------------------- device loss reconciliation
+class Reconciliation(StrEnum):
+    """What to do with a running trial whose device lost its liveliness (see :func:`reconcile_trial`)."""
+
+    KEEP = "keep"  # nothing lost since, or not decidable yet: wait
+    BLIP = "blip"  # keep: the same gateway process still runs it; forget this loss for the trial
+    DEVICE_LOST = "device_lost"  # the device is back and does not run this trial (any more)
+    INTERRUPTED = "interrupted"  # the device did not come back in time
+
+
+@dataclass(frozen=True)
+class StatusSample:
+    """One DeviceStatus as the observer saw it: ``trial_id`` (0 = none running), the gateway's
+    ``uptime_s`` and ``at_s``, when it was received (the observer's monotonic clock)."""
+
+    trial_id: int
+    uptime_s: float
+    at_s: float
+
+
+@dataclass(frozen=True)
+class DeviceHistory:
+    """A device's last liveliness loss (observer's monotonic clock) and the statuses around it.
+
+    ``lost_at_s`` None: never lost since it was first seen. ``regained_at_s`` None: not back yet.
+    ``before`` is the last status received before the loss, ``after`` the latest one received
+    since it came back (None: none yet)."""
+
+    online: bool
+    lost_at_s: float | None = None
+    regained_at_s: float | None = None
+    before: StatusSample | None = None
+    after: StatusSample | None = None
+
+
+def gateway_restarted(before: StatusSample | None, after: StatusSample,
+                      tolerance_s: float = 1.0) -> bool:
+    """Is ``after`` from a newer gateway process than ``before``? The same process's uptime grows
+    with the time between the two statuses; a restarted one counts from 0 again, so its estimated
+    start (receipt time - uptime) moves forward by at least the old process's uptime."""
+    if before is None:
+        return False
+    return (after.at_s - after.uptime_s) - (before.at_s - before.uptime_s) > tolerance_s
+
+
+def reconcile_trial(device_trial_id: int | None, since_s: float, history: DeviceHistory | None,
+                    now_s: float, deadline_s: float, *, end_grace_s: float = 5.0,
+                    uptime_tolerance_s: float = 1.0) -> Reconciliation:
+    """Decide the fate of a trial the clinic believes running on a device (pure: times in s on the
+    observer's monotonic clock; ``since_s`` is when the clinic started the trial, or the loss
+    last judged a blip for it).
+
+    * no loss of liveliness after ``since_s``: KEEP;
+    * the device is back and a status since then says the *same process* (uptime continuing) runs
+      this very trial (``trial_id == device_trial_id``): BLIP — keep it, it ends normally on its
+      ``trial_ended`` (the caller passes this loss's time as ``since_s`` from now on);
+    * the device is back from a restart (uptime restarted) — or its status names another trial:
+      DEVICE_LOST. For the same process, only ``end_grace_s`` after it came back (an end that
+      happened just after the blip may still be on its way, with its metrics);
+    * the device is not back (or sent no status since) ``deadline_s`` after the loss: INTERRUPTED.
+    """
+    if history is None or history.lost_at_s is None or history.lost_at_s <= since_s:
+        return Reconciliation.KEEP
+    back = history.online and history.regained_at_s is not None
+    after = history.after if back and history.after is not None \
+        and history.after.at_s >= history.regained_at_s else None
+    if after is not None:
+        if gateway_restarted(history.before, after, uptime_tolerance_s):
+            return Reconciliation.DEVICE_LOST
+        if device_trial_id is None or after.trial_id != device_trial_id:
+            if now_s - history.regained_at_s >= end_grace_s:
+                return Reconciliation.DEVICE_LOST
+            return Reconciliation.KEEP
+        return Reconciliation.BLIP
+    if now_s - history.lost_at_s >= deadline_s:
+        return Reconciliation.INTERRUPTED
+    return Reconciliation.KEEP

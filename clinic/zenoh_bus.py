@@ -32,6 +32,7 @@ from typing import Any
 import zenoh
 
 from clinic import bus as busmod
+from clinic import state_machine as sm
 from clinic import wire_mapping as wm
 from clinic.telemetry import Decimator
 from wire.errors import InvalidIdError
@@ -57,6 +58,12 @@ class _Device:
     last_seen_ns: int | None = None
     estop_override: tuple[bool, int] | None = None  # (latched, at_ns) until a newer status
     faults: dict[str, tuple[bool, int]] = field(default_factory=dict)  # FaultEvent reason -> (active, stamp)
+    # Liveliness history (time.monotonic()): the last loss and the statuses around it.
+    last: sm.StatusSample | None = None  # latest status received
+    lost_at: float | None = None
+    regained_at: float | None = None
+    before: sm.StatusSample | None = None  # last status before the loss
+    after: sm.StatusSample | None = None  # latest status since it came back
 
 
 @dataclass
@@ -151,7 +158,13 @@ class ZenohBus:
         service, instance = parts[-2], parts[-1]
         with self._lock:
             if service == "gateway":
-                self._devices.setdefault(instance, _Device()).online = alive
+                dev = self._devices.setdefault(instance, _Device())
+                now = time.monotonic()
+                if dev.online and not alive:
+                    dev.lost_at, dev.regained_at, dev.before, dev.after = now, None, dev.last, None
+                elif alive and not dev.online and dev.lost_at is not None:
+                    dev.regained_at = now
+                dev.online = alive
             elif service in ("learner", "assist"):
                 group = self._live.learners if service == "learner" else self._live.assists
                 (group.add if alive else group.discard)(instance)
@@ -173,9 +186,17 @@ class ZenohBus:
     def _on_status(self, sample) -> None:
         status = self.counters["status"].try_decode(sample.payload.to_bytes(), DeviceStatus)
         if status is not None:
+            sample = sm.StatusSample(int(status.trial_id), float(status.uptime_s), time.monotonic())
             with self._lock:
                 dev = self._devices.setdefault(status.device_id, _Device())
                 dev.status, dev.last_seen_ns = status, time.time_ns()
+                if dev.online and dev.last is not None and sm.gateway_restarted(dev.last, sample) \
+                        and not (dev.lost_at is not None and dev.last.at_s <= dev.lost_at):
+                    # restarted without its liveliness loss being seen here: one loss, now over
+                    dev.lost_at, dev.regained_at, dev.before = sample.at_s - 1e-6, sample.at_s, dev.last
+                if dev.online and dev.regained_at is not None:
+                    dev.after = sample
+                dev.last = sample
 
     def _on_fault(self, sample) -> None:
         event = self.counters["fault"].try_decode(sample.payload.to_bytes(), FaultEvent)
@@ -292,6 +313,15 @@ class ZenohBus:
                                  state=wm.device_state(dev.online, latched, device_trial, faults),
                                  faults=faults, current_trial_id=current, kind=kind,
                                  last_seen_ns=dev.last_seen_ns)
+
+    def device_history(self, device_id: str) -> sm.DeviceHistory | None:
+        """The device's last liveliness loss and the statuses around it (None: never seen)."""
+        with self._lock:
+            dev = self._devices.get(device_id)
+            if dev is None:
+                return None
+            return sm.DeviceHistory(online=dev.online, lost_at_s=dev.lost_at,
+                                    regained_at_s=dev.regained_at, before=dev.before, after=dev.after)
 
     def list_devices(self) -> list[busmod.DeviceInfo]:
         with self._lock:
