@@ -16,6 +16,7 @@ from collections.abc import AsyncIterator, Iterable
 from dataclasses import replace
 from typing import Any
 
+from clinic.state_machine import DeviceHistory
 from clinic.bus import (
     DeviceInfo, DeviceUnavailable, JobStatus, ModelVersion, RecordingResult, Refused, TrainRequest,
     TrialEnded, TrialEndedCallback, TrialRef, TrialRequest, TrialSamples, UnknownDevice,
@@ -51,6 +52,8 @@ class FakeBus:
         self.current: dict[str, list[str]] = {}  # task -> history of current ids, last is current
         self.calls: list[tuple[str, Any]] = []
         self._callbacks: list[TrialEndedCallback] = []
+        self.histories: dict[str, DeviceHistory] = {}  # set by tests (see lose_device)
+        self._lost_callbacks: list = []
         self.train_polls = train_polls
         self.auto_finish_s = auto_finish_s
         self.telemetry_samples = telemetry_samples
@@ -70,6 +73,35 @@ class FakeBus:
             if device_id not in self.devices:
                 raise UnknownDevice(f"device {device_id!r} has never been seen on the bus")
             return self.devices[device_id]
+
+    def device_history(self, device_id: str) -> DeviceHistory | None:
+        with self._lock:
+            if device_id not in self.devices:
+                return None
+            return self.histories.get(device_id, DeviceHistory(online=self.devices[device_id].online))
+
+    def on_device_lost(self, callback) -> None:
+        with self._lock:
+            self._lost_callbacks.append(callback)
+
+    def set_history(self, device_id: str, history: DeviceHistory) -> None:
+        """Tests: the device's liveliness history (times on the service's ``monotonic``); a new
+        loss is reported to the ``on_device_lost`` callbacks."""
+        with self._lock:
+            old = self.histories.get(device_id)
+            self.histories[device_id] = history
+            self.devices[device_id] = replace(self.devices[device_id], online=history.online)
+            callbacks = list(self._lost_callbacks)
+        if history.lost_at_s is not None and (old is None or old.lost_at_s != history.lost_at_s):
+            for callback in callbacks:
+                callback(device_id)
+
+    def restart_device(self, device_id: str) -> None:
+        """Test hook: the device's process restarted (its running trial is gone, no end sent)."""
+        with self._lock:
+            self.trials.pop(self.devices[device_id].current_trial_id or "", None)
+            self.devices[device_id] = replace(self.devices[device_id], state="idle",
+                                              current_trial_id=None)
 
     def set_online(self, device_id: str, online: bool) -> None:
         """Test hook: liveliness of a device."""

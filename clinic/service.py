@@ -58,10 +58,12 @@ def _deadline_from_env() -> float:
     try:
         value = float(raw) if raw else DEFAULT_DEVICE_LOST_DEADLINE_S
     except ValueError:
-        logging.getLogger("clinic.service").warning("REHAB_API_DEVICE_LOST_DEADLINE_S=%r is not a number; using %s s", raw,
-                     DEFAULT_DEVICE_LOST_DEADLINE_S)
+        logging.getLogger("clinic.service").warning(
+            "REHAB_API_DEVICE_LOST_DEADLINE_S=%r is not a number; using %s s", raw,
+            DEFAULT_DEVICE_LOST_DEADLINE_S)
         return DEFAULT_DEVICE_LOST_DEADLINE_S
     return value if math.isfinite(value) and value > 0 else DEFAULT_DEVICE_LOST_DEADLINE_S
+
 
 log = logging.getLogger("clinic.service")
 

@@ -106,6 +106,7 @@ class ZenohBus:
         self._trial_of_uid: dict[str, str] = {}
         self._trial_callbacks: list[busmod.TrialEndedCallback] = []
         self._job_callbacks: list[busmod.JobEndedCallback] = []
+        self._lost_callbacks: list = []  # (device_id) -> None, on a gateway's liveliness loss
         self._watched_jobs: set[str] = set()
         self._streams: dict[str, list] = {}  # device -> [(loop, queue)] of open telemetry streams
         self._workers = ThreadPoolExecutor(max_workers=2, thread_name_prefix="zenoh-bus")
@@ -156,18 +157,22 @@ class ZenohBus:
     def _set_alive(self, key: str, alive: bool) -> None:
         parts = str(key).split("/")
         service, instance = parts[-2], parts[-1]
+        lost = False
         with self._lock:
             if service == "gateway":
                 dev = self._devices.setdefault(instance, _Device())
                 now = time.monotonic()
                 if dev.online and not alive:
                     dev.lost_at, dev.regained_at, dev.before, dev.after = now, None, dev.last, None
+                    lost = True
                 elif alive and not dev.online and dev.lost_at is not None:
                     dev.regained_at = now
                 dev.online = alive
             elif service in ("learner", "assist"):
                 group = self._live.learners if service == "learner" else self._live.assists
                 (group.add if alive else group.discard)(instance)
+        if service == "gateway" and lost:
+            self._device_lost(instance)
         if service == "gateway" and not alive:
             self._end_streams(instance)
 
@@ -187,6 +192,7 @@ class ZenohBus:
         status = self.counters["status"].try_decode(sample.payload.to_bytes(), DeviceStatus)
         if status is not None:
             sample = sm.StatusSample(int(status.trial_id), float(status.uptime_s), time.monotonic())
+            lost = False
             with self._lock:
                 dev = self._devices.setdefault(status.device_id, _Device())
                 dev.status, dev.last_seen_ns = status, time.time_ns()
@@ -194,9 +200,12 @@ class ZenohBus:
                         and not (dev.lost_at is not None and dev.last.at_s <= dev.lost_at):
                     # restarted without its liveliness loss being seen here: one loss, now over
                     dev.lost_at, dev.regained_at, dev.before = sample.at_s - 1e-6, sample.at_s, dev.last
+                    lost = True
                 if dev.online and dev.regained_at is not None:
                     dev.after = sample
                 dev.last = sample
+            if lost:
+                self._device_lost(status.device_id)
 
     def _on_fault(self, sample) -> None:
         event = self.counters["fault"].try_decode(sample.payload.to_bytes(), FaultEvent)
@@ -313,6 +322,29 @@ class ZenohBus:
                                  state=wm.device_state(dev.online, latched, device_trial, faults),
                                  faults=faults, current_trial_id=current, kind=kind,
                                  last_seen_ns=dev.last_seen_ns)
+
+    def on_device_lost(self, callback) -> None:
+        """``callback(device_id)`` (any thread, must return quickly) when a gateway's liveliness
+        is lost, or a restart is seen in its status without that loss having been seen."""
+        with self._lock:
+            self._lost_callbacks.append(callback)
+
+    def _device_lost(self, device_id: str) -> None:
+        with self._lock:
+            callbacks = list(self._lost_callbacks)
+        for callback in callbacks:
+            try:
+                callback(device_id)
+            except Exception:  # noqa: BLE001
+                log.exception("device-lost callback failed")
+
+    def forget_trial(self, trial_id: str) -> None:
+        """Drop what the bus knows of a trial the clinic ended itself (its device was lost)."""
+        with self._lock:
+            trial = self._trials.pop(trial_id, None)
+            if trial is not None and trial.device_trial_id is not None \
+                    and self._by_number.get((trial.device_id, trial.device_trial_id)) == trial_id:
+                del self._by_number[(trial.device_id, trial.device_trial_id)]
 
     def device_history(self, device_id: str) -> sm.DeviceHistory | None:
         """The device's last liveliness loss and the statuses around it (None: never seen)."""

@@ -247,3 +247,34 @@ def test_telemetry_protective_stop_and_rearm(system):
     assert r.status_code == 409 and "rearm" in r.json()["detail"]
     assert s.post(f"/devices/{DEVICE}/rearm", expect=200)["state"] == "idle"
     wait_until(lambda: s.get(f"/devices/{DEVICE}")["state"] == "idle", 5, "the device idle")
+
+
+def test_gateway_killed_mid_demonstration_ends_trial_device_lost(system):
+    """Issue 12: a gateway SIGKILLed during a demonstration and restarted: the REST trial ends
+    'device_lost' (the restarted gateway runs no such trial) and the session goes on."""
+    s = system
+    session = s.post("/sessions", {"task": "door", "patient_id": "P-001", "therapist_id": "T-001",
+                                   "device_id": DEVICE, "parameters": {"duration_s": 20.0}})
+    sid = session["session_id"]
+    trial = s.post(f"/sessions/{sid}/demonstrations", {"seed": 3})
+    wait_until(lambda: s.get(f"/devices/{DEVICE}")["current_trial_id"] == trial["trial_id"], 10,
+               "the device to run the demonstration", check=s.group.check)
+    s.group.kill("gateway")
+    wait_until(lambda: not s.get(f"/devices/{DEVICE}")["online"], 10, "the device offline",
+               check=lambda: s.check(but="gateway"))
+    s.group.start("gateway", "gateway", "--device", "sim", "--device-id", DEVICE, "--connect",
+                  s.endpoint)
+    lost = s.ended(trial["trial_id"], 60, demonstration=True)
+    assert lost["status"] == "aborted" and lost["reason"] == "device_lost", lost
+    assert lost["metrics"]["end_reason"] == "device_lost", lost
+    assert lost["recording_accepted"] is False, lost
+
+    wait_until(lambda: s.get(f"/devices/{DEVICE}")["state"] == "idle", 30, "the device idle",
+               check=s.group.check)
+    again = s.post(f"/sessions/{sid}/demonstrations", {"seed": 4})  # accepted again ...
+    again = s.ended(again["trial_id"], 60, demonstration=True)  # ... and completed
+    assert again["status"] == "finished" and again["recording_accepted"] is True, again
+    trials = s.get(f"/sessions/{sid}/trials")
+    assert [t["status"] for t in trials] == ["aborted", "finished"]
+    assert s.get(f"/sessions/{sid}")["state"] == "demonstrating"
+    wait_until(lambda: s.get(f"/devices/{DEVICE}")["state"] == "idle", 10, "the device idle")
