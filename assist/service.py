@@ -33,7 +33,6 @@ import threading
 import time
 from dataclasses import dataclass
 
-import numpy as np
 import zenoh
 
 from assist.adaptive_pid import AdaptivePidSettings

@@ -35,7 +35,7 @@ from typing import Any, Callable, ClassVar, TypeVar
 
 import msgpack
 
-from wire.flags import CommandFlags, StateFlags
+from wire.flags import CommandFlags, StateFlags  # noqa: F401 - re-exported (the flags travel in these messages)
 from wire.errors import (
     DecodeError,
     InvalidValue,

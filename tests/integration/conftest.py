@@ -13,6 +13,7 @@ its log in the test's temporary directory.
   (SIGTERM, then SIGKILL).
 * ``zsession`` — a client zenoh session on the router, closed at teardown.
 * ``wait_for(predicate, timeout_s, interval_s, what)`` — poll until truthy (returned) or fail.
+* ``door_package(seed)`` — a door model package fitted on synthetic demonstrations.
 
 :class:`Router` and :class:`ServiceProcess` take a :class:`rehab.processes.ProcessGroup`, so a
 test module can build its own longer-lived topology with them (see ``test_assist_loop.py``).
@@ -28,7 +29,7 @@ import pytest
 
 from rehab.processes import ProcessGroup, free_port, port_open, wait_until
 
-__all__ = ["ROOT", "free_port", "port_open", "wait_for", "ServiceProcess", "Router"]
+__all__ = ["ROOT", "free_port", "port_open", "wait_for", "door_package", "ServiceProcess", "Router"]
 
 ROOT = Path(__file__).resolve().parents[2]
 T = TypeVar("T")
@@ -41,6 +42,24 @@ def wait_for(predicate: Callable[[], T], timeout_s: float = 10.0, interval_s: fl
         return wait_until(predicate, timeout_s, what, poll_s=interval_s)
     except TimeoutError as exc:
         pytest.fail(str(exc))
+
+
+def door_package(seed: int):
+    """A door ModelPackage fitted on synthetic demonstrations (a different seed: another version)."""
+    import time
+
+    from learner import ImpedanceModel
+    from learner.model_package import ModelPackage
+    from learner.synthetic import door_demonstrations
+    from simulator.people import NOMINAL_DAMPING_N_S_M, NOMINAL_STIFFNESS_N_M
+
+    demos = door_demonstrations(n_trials=3, seed=seed, stiffness_n_m=NOMINAL_STIFFNESS_N_M,
+                                damping_n_s_m=NOMINAL_DAMPING_N_S_M)  # fmt: skip
+    model = ImpedanceModel(n_components=6).fit(demos)
+    return ModelPackage(task="door", axes=(0,), stiffness_n_m=NOMINAL_STIFFNESS_N_M,
+                        damping_n_s_m=NOMINAL_DAMPING_N_S_M, model_blob=model.to_bytes(),
+                        metadata={"n_components": model.n_components_, "seed": seed,
+                                  "created_at": time.time()})  # fmt: skip
 
 
 class ServiceProcess:

@@ -26,7 +26,7 @@ import pytest
 
 from gateway.safety import SafetyLimits
 from rehab.processes import ProcessGroup
-from tests.integration.conftest import ROOT, Router, ServiceProcess, wait_for
+from tests.integration.conftest import ROOT, Router, ServiceProcess, door_package, wait_for
 from wire import (
     CommandFlags, DecodeCounters, DeviceStatus, ForceCommand, Keys, ModelAnnouncement, ModelBlob,
     ServiceStatus, StateBatch, StateFlags, encode,
@@ -43,22 +43,6 @@ ZERO3 = (0.0, 0.0, 0.0)
 
 
 # -- models ----------------------------------------------------------------------------------
-def door_package(seed: int):
-    """A door ModelPackage fitted on synthetic demonstrations (a different seed: another version)."""
-    from learner import ImpedanceModel
-    from learner.model_package import ModelPackage
-    from learner.synthetic import door_demonstrations
-    from simulator.people import NOMINAL_DAMPING_N_S_M, NOMINAL_STIFFNESS_N_M
-
-    demos = door_demonstrations(n_trials=3, seed=seed, stiffness_n_m=NOMINAL_STIFFNESS_N_M,
-                                damping_n_s_m=NOMINAL_DAMPING_N_S_M)  # fmt: skip
-    model = ImpedanceModel(n_components=6).fit(demos)
-    return ModelPackage(task="door", axes=(0,), stiffness_n_m=NOMINAL_STIFFNESS_N_M,
-                        damping_n_s_m=NOMINAL_DAMPING_N_S_M, model_blob=model.to_bytes(),
-                        metadata={"n_components": model.n_components_, "seed": seed,
-                                  "created_at": time.time()})  # fmt: skip
-
-
 # -- the probe: everything the test sees -----------------------------------------------------
 class Probe:
     """Records states, commands (with arrival time) and statuses of one device.

@@ -31,7 +31,7 @@ import pytest
 import zenoh
 
 from rehab.processes import ProcessGroup, cpu_seconds, free_port, wait_until
-from tests.integration.conftest import ROOT, ServiceProcess, wait_for
+from tests.integration.conftest import ROOT, ServiceProcess, door_package, wait_for
 from wire import encode_command, qos
 from wire.keys import Keys
 from wire.network import NetworkSettings, TlsSettings
@@ -349,22 +349,6 @@ def test_the_real_gateway_service_through_the_acl(bus, clients):
         gateway.stop()
 
 
-def _door_package(seed: int = 0):
-    """A door ModelPackage fitted on synthetic demonstrations (as in test_assist_loop)."""
-    from learner import ImpedanceModel
-    from learner.model_package import ModelPackage
-    from learner.synthetic import door_demonstrations
-    from simulator.people import NOMINAL_DAMPING_N_S_M, NOMINAL_STIFFNESS_N_M
-
-    demos = door_demonstrations(n_trials=3, seed=seed, stiffness_n_m=NOMINAL_STIFFNESS_N_M,
-                                damping_n_s_m=NOMINAL_DAMPING_N_S_M)  # fmt: skip
-    model = ImpedanceModel(n_components=6).fit(demos)
-    return ModelPackage(task="door", axes=(0,), stiffness_n_m=NOMINAL_STIFFNESS_N_M,
-                        damping_n_s_m=NOMINAL_DAMPING_N_S_M, model_blob=model.to_bytes(),
-                        metadata={"n_components": model.n_components_, "seed": seed,
-                                  "created_at": time.time()})  # fmt: skip
-
-
 @pytest.mark.slow
 def test_gateway_assist_and_learner_work_through_the_acl(bus, clients, tmp_path):
     """The role table covers what the real services declare: with every service on its own
@@ -375,7 +359,7 @@ def test_gateway_assist_and_learner_work_through_the_acl(bus, clients, tmp_path)
     from wire.messages import DecodeCounters
 
     data_dir = tmp_path / "learner"
-    package = _door_package(0)
+    package = door_package(0)
     registry = ModelRegistry(data_dir / "models")
     registry.promote("door", registry.add(package, metadata=package.metadata).version_id)
     ep = bus.endpoint
