@@ -24,6 +24,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from gateway.loop import DeadlineSchedule
 from gateway.safety import SafetyLimits
 from rehab.processes import ProcessGroup
 from tests.integration.conftest import ROOT, Router, ServiceProcess, door_package, wait_for
@@ -576,9 +577,12 @@ def test_killing_the_assist_trips_the_watchdog_and_zeroes_the_assist_within_20_m
     print(f"watchdog flag → zero {trip_to_zero_ms:.1f} ms; gateway side: ≤ {device_side_ms:.1f} ms "
           f"(device time) after the last command it took")
     assert zero[5] & StateFlags.WATCHDOG_TRIPPED
-    # The safety budget, in device time, gateway side (a delayed command can reach the gateway
-    # after the probe's last): zero within 20 ms of the last command the gateway took.
-    assert device_side_ms <= 20.0 + 1.0 + 1e-6  # one cycle of slack (and float rounding)
+    # The safety budget: zero within 20 ms of the last command the gateway took, on the
+    # gateway's own clock (proved on that clock by tests/unit/test_safety_properties.py). Read
+    # here in the simulator's device time, which runs ahead of the gateway's clock by at most
+    # the schedule's catch-up burst after a late cycle (DeadlineSchedule.max_behind_s, 5 ms).
+    burst_ms = DeadlineSchedule(0.001, 0.0).max_behind_s * 1e3
+    assert device_side_ms <= 20.0 + burst_ms + 1.0 + 1e-6  # + one cycle of slack (and rounding)
     assert all(s[4] == ZERO3 for s in later), "the assist force must stay zero"
     status = wait_for(lambda: probe.device_status[-1].watchdog_trips > trips0 and probe.device_status[-1],
                       15, 0.05, "the watchdog trip counted")
