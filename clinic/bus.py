@@ -26,6 +26,7 @@ Failures are raised as :class:`BusError` subclasses so the REST layer can map th
     ├── Refused             the device or learner refused, with a reason  -> 409
     ├── UnknownModel        no such model version / job                   -> 404
     └── BusTimeout          no answer within the bus's timeout            -> 503
+        └── RecordingPending  the trial ended; its recording is still being stored -> 503
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 __all__ = [
     "BusError", "UnknownDevice", "DeviceUnavailable", "Refused", "UnknownModel", "BusTimeout",
+    "RecordingPending",
     "DeviceInfo", "TrialRequest", "TrialRef", "TrialEnded", "RecordingResult", "TrainRequest",
     "JobStatus", "ModelVersion", "TrialSamples", "ClinicBus", "TrialEndedCallback",
     "JobEndedCallback",
@@ -68,6 +70,10 @@ class UnknownModel(BusError):
 
 class BusTimeout(BusError):
     """No answer within the bus's timeout."""
+
+
+class RecordingPending(BusTimeout):
+    """The trial has ended but the learner is still storing (or repairing) its recording."""
 
 
 @dataclass(frozen=True)

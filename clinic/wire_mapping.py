@@ -139,4 +139,6 @@ def bus_error_of(error: str, unknown: type[busmod.BusError] = busmod.UnknownMode
     kind, _, message = error.partition(": ")
     if kind in ("LookupError", "KeyError"):
         return unknown(message or error)
+    if kind == "TimeoutError":  # the learner is still storing it: 503, worth a retry
+        return busmod.RecordingPending(message or error)
     return busmod.Refused(message if kind.endswith("Error") and message else error)

@@ -599,7 +599,17 @@ class ZenohBus:
             uid = max(matches, key=lambda u: int(u.rsplit("-", 1)[-1])) if matches else None
         if uid is None:
             raise busmod.UnknownModel(f"the learner holds no recording of trial {trial_id}")
-        data = self._learner("trial_samples", {"trial_uid": uid, "rate_hz": float(rate_hz)})
+        # A trial that just ended may still be being stored (or repaired from the gateway's record,
+        # up to the learner's repair timeout): retry within the bus timeout rather than answer 404.
+        deadline = time.monotonic() + self.timeout_s + 5.0
+        while True:
+            try:
+                data = self._learner("trial_samples", {"trial_uid": uid, "rate_hz": float(rate_hz)})
+                break
+            except busmod.RecordingPending:
+                if time.monotonic() >= deadline:
+                    raise
+                time.sleep(0.1)
         return busmod.TrialSamples(
             trial_id=trial_id, rate_hz=float(data["rate_hz"]), time_s=data["trial_time_s"],
             position_m=data["position_m"], velocity_m_s=data["velocity_m_s"], force_n=data["force_n"],

@@ -89,6 +89,7 @@ class LearnerService:
         self.stats = {"trials_saved": 0, "trials_repaired": 0, "trials_refused": 0, "jobs": 0}
         self.refusals: dict[str, str] = {}
         self._recordings: dict[str, TrialRecording] = {}  # device id -> trial in progress
+        self._finishing: set[str] = set()  # trial uids ended, being stored (or refused)
         self._jobs: dict[str, TrainingJob] = {}
         self._lock = threading.Lock()
         self._announce_seq = 0
@@ -126,7 +127,10 @@ class LearnerService:
         elif event.event == "trial_ended":
             with self._lock:
                 recording = self._recordings.pop(device, None)
-            if recording is not None and recording.meta["trial_id"] == event.trial_id:
+                ours = recording is not None and recording.meta["trial_id"] == event.trial_id
+                if ours:
+                    self._finishing.add(recording.trial_uid)
+            if ours:
                 # Finishing may query the gateway: never do it on zenoh's callback thread.
                 threading.Thread(target=self._finish, args=(recording, event), daemon=True).start()
 
@@ -155,6 +159,14 @@ class LearnerService:
             self.stats["trials_refused"] += 1
             self.refusals[recording.trial_uid] = str(exc)
             log.warning("trial refused: %s", exc)
+        finally:
+            with self._lock:
+                self._finishing.discard(recording.trial_uid)
+
+    def _pending(self, uid: str) -> bool:
+        """True while ``uid`` is still being recorded or stored."""
+        with self._lock:
+            return uid in self._finishing or any(r.trial_uid == uid for r in self._recordings.values())
 
     def _device_record(self, recording: TrialRecording) -> dict:
         keys = self.keys.for_device(recording.device_id)
@@ -220,9 +232,13 @@ class LearnerService:
         rate = float(req.params.get("rate_hz", 100.0))
         if not 1.0 <= rate <= 1000.0:
             raise ValueError(f"rate_hz must be within 1..1000; got {rate}")
+        if self._pending(uid):  # the asker retries: never block zenoh's callback thread
+            raise TimeoutError(f"the recording of trial {uid!r} is still being stored; retry shortly")
         try:
             trial = self.store.load(uid)
         except KeyError:
+            if uid in self.refusals:
+                raise LookupError(f"trial {uid!r} was not kept: {self.refusals[uid]}") from None
             raise LookupError(f"no recorded trial {uid!r}") from None
         native = (trial.n_samples - 1) / max(float(trial.trial_time_s[-1] - trial.trial_time_s[0]), 1e-9)
         step = max(1, int(round(native / rate)))

@@ -73,3 +73,8 @@ def test_remote_errors():
     assert wm.device_state(True, True, 3, ()) == "protective_stop"
     assert wm.device_state(True, False, 3, ()) == "running"
     assert wm.device_state(False, False, 0, ()) == "unknown"
+
+
+def test_a_recording_still_being_stored_is_pending_not_unknown():
+    pending = wm.bus_error_of("TimeoutError: the recording of trial 'x' is still being stored; retry shortly")
+    assert isinstance(pending, busmod.RecordingPending) and isinstance(pending, busmod.BusTimeout)
