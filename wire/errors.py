@@ -5,6 +5,8 @@
     WireError
      ├── InvalidIdError (also ValueError)      a device/task/service id or prefix unusable in a key
      ├── InvalidSettingsError (also ValueError) a network setting refused at start-up
+     ├── ModelSignatureError (also ValueError)  a model version not signed by a trusted key;
+     │                                          ``.reason`` "unsigned" or "bad_signature"
      └── DecodeError (also ValueError)          a payload rejected; ``.reason`` is a short code
           ├── MalformedPayload      "malformed"       not msgpack / truncated / not the top-level type
           ├── OversizedPayload      "oversized"       longer than the kind's maximum
@@ -32,6 +34,16 @@ class InvalidIdError(WireError, ValueError):
 
 class InvalidSettingsError(WireError, ValueError):
     """A network setting refused at start-up (bad mode, endpoint, size)."""
+
+
+class ModelSignatureError(WireError, ValueError):
+    """A model announcement or blob whose signature is missing or does not verify
+    (:mod:`wire.model_signing`); ``reason`` is the countable code."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+        self.detail = detail
 
 
 class DecodeError(WireError, ValueError):

@@ -20,7 +20,8 @@ Two encodings:
   heart. Measured here in ``tests/contract/test_codec_speed.py``.)
 
 * The low-rate messages are msgpack maps ``{"v": 1, "k": kind, "seq": .., "stamp_ns": .., ...}``
-  with every field required and no unknown field accepted.
+  with every field required (but those a kind lists in ``OPTIONAL``, added later: absent, they
+  take their default) and no unknown field accepted.
 
 :func:`encode` never validates (the hot path stays lean); :func:`decode` always does, and raises
 a :class:`~wire.errors.DecodeError` whose ``reason`` names the defect. Loops use
@@ -383,6 +384,7 @@ def _dict(value: Any, name: str) -> dict:
 
 
 _COMMON: dict[str, Checker] = {"seq": _uint, "stamp_ns": _uint}
+_MAX_SIGNATURE_BYTES = 128  # Ed25519 needs 64; room for another scheme without a schema change
 
 
 class _MapMessage:
@@ -391,6 +393,9 @@ class _MapMessage:
     KIND: ClassVar[str]
     MAX_BYTES: ClassVar[int]
     SCHEMA: ClassVar[dict[str, Checker]]
+    # Fields added after a kind was first sent: a message without one (an older sender's)
+    # decodes with the field's default instead of being refused. Every other field is required.
+    OPTIONAL: ClassVar[frozenset[str]] = frozenset()
 
     def _to_wire(self) -> bytes:
         body: dict[str, Any] = {"v": SCHEMA_VERSION, "k": self.KIND}
@@ -411,10 +416,10 @@ class _MapMessage:
             raise UnknownVersion(f"schema version {version!r}")
         schema = {**_COMMON, **cls.SCHEMA}
         names = set(obj) - {"k", "v"}
-        if names != set(schema):
-            missing, extra = sorted(set(schema) - names), sorted(names - set(schema))
-            raise WrongLength(f"{cls.KIND}: missing fields {missing}, unexpected {extra}")
-        values = {name: check(obj[name], name) for name, check in schema.items()}
+        missing, extra = set(schema) - names - cls.OPTIONAL, names - set(schema)
+        if missing or extra:
+            raise WrongLength(f"{cls.KIND}: missing fields {sorted(missing)}, unexpected {sorted(extra)}")
+        values = {name: check(obj[name], name) for name, check in schema.items() if name in names}
         try:
             return cls(**values)  # type: ignore[call-arg]
         except ValueError as exc:  # a cross-field check in __post_init__
@@ -551,6 +556,9 @@ class ModelAnnouncement(_MapMessage):
     n_components: int
     created_at: float  # unix time, s
     key: str  # {prefix}/models/{task}/versions/{model_id}
+    # The learner's Ed25519 signature of (task, model_id, version) (wire.model_signing); b"" from
+    # an unsigned (or older) sender, which a verifying assist refuses.
+    signature: bytes = b""
 
     KIND: ClassVar[str] = "model_announcement"
     MAX_BYTES: ClassVar[int] = 4 * 1024
@@ -562,7 +570,9 @@ class ModelAnnouncement(_MapMessage):
         "n_components": _uint,
         "created_at": _float,
         "key": _str(512),
+        "signature": _bytes(_MAX_SIGNATURE_BYTES),
     }
+    OPTIONAL: ClassVar[frozenset[str]] = frozenset({"signature"})
 
     def __post_init__(self) -> None:
         if self.model_id and not all(c in "0123456789abcdef" for c in self.model_id):
@@ -580,6 +590,7 @@ class ModelBlob(_MapMessage):
     version: int
     content_type: str  # e.g. 'application/x-rehab-gmm+msgpack'
     body: bytes
+    signature: bytes = b""  # as ModelAnnouncement.signature: the blob verifies on its own
 
     KIND: ClassVar[str] = "model_blob"
     MAX_BYTES: ClassVar[int] = 16 * 1024 * 1024
@@ -589,7 +600,9 @@ class ModelBlob(_MapMessage):
         "version": _uint,
         "content_type": _str(128),
         "body": _bytes(16 * 1024 * 1024),
+        "signature": _bytes(_MAX_SIGNATURE_BYTES),
     }
+    OPTIONAL: ClassVar[frozenset[str]] = frozenset({"signature"})
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,8 @@ Directory layout (``DIR``)::
     DIR/ca.key            the CA private key (mode 0600; keep it off the services' hosts)
     DIR/<cn>.pem          a service certificate (REHAB_TLS_CERT)
     DIR/<cn>.key          its private key (mode 0600; REHAB_TLS_KEY)
+    DIR/model-signing.key the learner's Ed25519 model-signing key (mode 0600; wire.model_signing)
+    DIR/model-signing.pub its public key, for every assist
 
 Keys are EC P-256 in unencrypted PKCS#8 PEM (zenoh reads them without a passphrase, so the
 file mode is the protection). Command line::
@@ -18,6 +20,7 @@ file mode is the protection). Command line::
     rehab pki issue --dir DIR --name CN [--ip 127.0.0.1 ...] [--dns localhost ...] [--days 825]
     rehab pki renew --dir DIR --name CN [--days N]      # same CN and SANs, new key, new validity
     rehab pki list  --dir DIR                           # CN, expiry; flags < 30 days left
+    rehab pki model-key --dir DIR [--rotate]            # the model-signing pair (init makes one)
 
 Python: :func:`make_ca`, :func:`issue`, :func:`renew`, :func:`list_certs`, :func:`verify_cert`,
 :func:`throwaway_pki` (a CA plus one certificate per identity, for tests and the demo),
@@ -355,24 +358,57 @@ class Pki:
         cert, key = self.paths(cn)
         return TlsSettings(str(self.ca), str(cert), str(key))
 
+    @property
+    def model_signing_key(self) -> Path:
+        """The learner's model-signing private key (``wire.model_signing``)."""
+        from wire.model_signing import MODEL_SIGNING_KEY
+
+        return self.directory / MODEL_SIGNING_KEY
+
+    @property
+    def model_verify_key(self) -> Path:
+        """Its public key, which every assist verifies models with."""
+        from wire.model_signing import MODEL_VERIFY_KEY
+
+        return self.directory / MODEL_VERIFY_KEY
+
+    def _model_key(self, cn: str) -> tuple[str, str, Path] | None:
+        """(flag, env var, path) of the model key the service ``cn`` needs, if any: the learner
+        signs, an assist verifies, nobody else holds either."""
+        if cn == "learner":
+            return "--model-signing-key", "REHAB_MODEL_SIGNING_KEY", self.model_signing_key
+        if cn.startswith("assist-"):
+            return "--model-verify-key", "REHAB_MODEL_VERIFY_KEY", self.model_verify_key
+        return None
+
     def args(self, cn: str) -> list[str]:
-        """``["--tls-ca", CA, "--tls-cert", CERT, "--tls-key", KEY]`` for a service's command line."""
+        """``["--tls-ca", CA, "--tls-cert", CERT, "--tls-key", KEY]`` for a service's command
+        line, plus ``--model-signing-key`` (learner) or ``--model-verify-key`` (assist-*)."""
         cert, key = self.paths(cn)
-        return ["--tls-ca", str(self.ca), "--tls-cert", str(cert), "--tls-key", str(key)]
+        out = ["--tls-ca", str(self.ca), "--tls-cert", str(cert), "--tls-key", str(key)]
+        model = self._model_key(cn)
+        return out + [model[0], str(model[2])] if model else out
 
     def env(self, cn: str) -> dict[str, str]:
-        """``REHAB_TLS_CA/CERT/KEY`` of ``cn`` (for a service's environment)."""
+        """``REHAB_TLS_CA/CERT/KEY`` of ``cn`` (for a service's environment), plus
+        ``REHAB_MODEL_SIGNING_KEY`` (learner) or ``REHAB_MODEL_VERIFY_KEY`` (assist-*)."""
         cert, key = self.paths(cn)
-        return {"REHAB_TLS_CA": str(self.ca), "REHAB_TLS_CERT": str(cert), "REHAB_TLS_KEY": str(key)}
+        out = {"REHAB_TLS_CA": str(self.ca), "REHAB_TLS_CERT": str(cert), "REHAB_TLS_KEY": str(key)}
+        model = self._model_key(cn)
+        return {**out, model[1]: str(model[2])} if model else out
 
 
 def throwaway_pki(directory: str | Path, identities: Sequence[str], *, clinic: str = "Throwaway",
                   ips: Sequence[str] = ("127.0.0.1",), dns: Sequence[str] = ("localhost",),
                   days: int = 7) -> Pki:  # fmt: skip
     """A fresh CA in ``directory`` plus one certificate per identity, all with ``ips``/``dns``
-    as subjectAltNames (loopback by default). For tests and the demo, never for a clinic."""
+    as subjectAltNames (loopback by default), and a model-signing key pair. For tests and the
+    demo, never for a clinic."""
+    from wire.model_signing import make_signing_key
+
     d = Path(directory)
     make_ca(d, clinic, days=max(days, 1), overwrite=True)
+    make_signing_key(d, rotate=True)
     for cn in identities:
         issue(d, cn, ips, dns, days)
     return Pki(d, tuple(identities))
@@ -401,6 +437,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("list", help="every certificate's name and expiry")
     p.add_argument("--dir", required=True, type=Path)
     p.add_argument("--warn-days", type=int, default=EXPIRY_WARNING_DAYS)
+    p = sub.add_parser("model-key", help="make the learner's model-signing key pair (init makes one)")
+    p.add_argument("--dir", required=True, type=Path)
+    p.add_argument("--rotate", action="store_true",
+                   help="replace an existing pair; the old public key is kept as model-signing.previous.pub")
 
 
 def _print_list(directory: Path, warn_days: int) -> int:
@@ -428,14 +468,29 @@ def _print_list(directory: Path, warn_days: int) -> int:
     return 1 if flagged else 0
 
 
+def _print_model_key(key: Path, pub: Path) -> None:
+    from wire.model_signing import fingerprint, read_verify_keys
+
+    print(f"model-signing key {fingerprint(read_verify_keys([pub])[0])}: {key} (mode 0600: the learner "
+          f"only, REHAB_MODEL_SIGNING_KEY), {pub} (every assist, REHAB_MODEL_VERIFY_KEY)")  # fmt: skip
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``rehab pki``; exit 1 from ``list`` when a certificate needs attention."""
+    from wire.model_signing import MODEL_SIGNING_KEY, MODEL_VERIFY_KEY, make_signing_key
+
     command = getattr(args, "pki_command", None)
     try:
         if command == "init":
             cert, key = make_ca(args.dir, args.clinic, args.days)
             print(f"CA created: {cert} (give it to every service), {key} (mode 0600: keep it "
                   "offline, it signs every identity)")  # fmt: skip
+            if (args.dir / MODEL_SIGNING_KEY).exists():  # kept: rotating it is its own decision
+                _print_model_key(args.dir / MODEL_SIGNING_KEY, args.dir / MODEL_VERIFY_KEY)
+            else:
+                _print_model_key(*make_signing_key(args.dir))
+        elif command == "model-key":
+            _print_model_key(*make_signing_key(args.dir, rotate=args.rotate))
         elif command == "issue":
             cert, key = issue(args.dir, args.name, args.ip, args.dns, args.days)
             print(f"issued {args.name}: {cert} and {key} (mode 0600)")
@@ -446,7 +501,7 @@ def run(args: argparse.Namespace) -> int:
         elif command == "list":
             return _print_list(args.dir, args.warn_days)
         else:
-            print("rehab pki: choose an action: init, issue, renew, list", file=sys.stderr)
+            print("rehab pki: choose an action: init, issue, renew, list, model-key", file=sys.stderr)
             return 2
     except (PkiError, OSError) as exc:
         print(f"rehab pki {command}: {exc}", file=sys.stderr)

@@ -188,9 +188,10 @@ def test_throwaway_pki_and_devices(tmp_path):
         assert pki.verify_cert(tmp_path, cn).ips == ("127.0.0.1",)
     assert pki.devices_in(tmp_path) == ["hd2-1", "hd2-2"]
     cert, key = p.paths("learner")
-    assert p.args("learner") == ["--tls-ca", str(p.ca), "--tls-cert", str(cert), "--tls-key", str(key)]
-    assert p.env("learner") == {"REHAB_TLS_CA": str(p.ca), "REHAB_TLS_CERT": str(cert),
-                                "REHAB_TLS_KEY": str(key)}  # fmt: skip
+    # (and the learner's model-signing key: tests/unit/test_model_signing.py)
+    assert p.args("learner")[:6] == ["--tls-ca", str(p.ca), "--tls-cert", str(cert), "--tls-key", str(key)]
+    assert p.env("learner").items() >= {"REHAB_TLS_CA": str(p.ca), "REHAB_TLS_CERT": str(cert),
+                                        "REHAB_TLS_KEY": str(key)}.items()  # fmt: skip
     assert p.tls("learner") == TlsSettings(str(p.ca), str(cert), str(key))
 
 

@@ -1,0 +1,180 @@
+"""Signed model versions (wire.model_signing): what is signed, what verifies, what is refused;
+and the key files ``rehab pki`` and the learner make."""
+
+from __future__ import annotations
+
+import stat
+
+import msgpack
+import pytest
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+from rehab.cli import main as rehab_main
+from wire import pki
+from wire.errors import InvalidSettingsError, ModelSignatureError
+from wire.model_signing import (
+    MODEL_SIGNING_KEY, MODEL_VERIFY_KEY, PREVIOUS_VERIFY_KEY, SIGNATURE_BYTES, ModelVerifier, fingerprint,
+    make_signing_key, read_signing_key, read_verify_keys, sign_model, signed_statement, signing_key_in,
+)  # fmt: skip
+
+ID = "ab" * 32
+OTHER_ID = "cd" * 32
+
+
+@pytest.fixture(scope="module")
+def learner_key():
+    return Ed25519PrivateKey.generate()
+
+
+@pytest.fixture(scope="module")
+def verifier(learner_key):
+    return ModelVerifier([learner_key.public_key()])
+
+
+def _refused(verifier, *statement) -> str:
+    with pytest.raises(ModelSignatureError) as info:
+        verifier.verify(*statement)
+    return info.value.reason
+
+
+# -- the statement --------------------------------------------------------------------------
+def test_the_statement_is_a_tagged_length_prefixed_array():
+    assert msgpack.unpackb(signed_statement("door", ID, 3)) == ["rehab-model-signature", 1, "door", ID, 3]
+    # length-prefixed fields: moving characters between fields changes the bytes
+    assert signed_statement("door", ID, 3) != signed_statement("doo", "r" + ID, 3)
+
+
+@pytest.mark.parametrize("bad", [(1, ID, 1), ("door", None, 1), ("door", ID, -1), ("door", ID, 1.0),
+                                 ("door", ID, True)])  # fmt: skip
+def test_the_statement_refuses_fields_of_the_wrong_type(bad):
+    with pytest.raises((TypeError, ValueError)):
+        signed_statement(*bad)
+
+
+# -- sign / verify --------------------------------------------------------------------------
+def test_a_signature_verifies_with_the_learners_key(learner_key, verifier):
+    signature = sign_model(learner_key, "door", ID, 3)
+    assert len(signature) == SIGNATURE_BYTES
+    assert sign_model(learner_key, "door", ID, 3) == signature  # Ed25519 is deterministic
+    verifier.verify("door", ID, 3, signature)  # no exception
+
+
+def test_a_flipped_byte_of_the_signature_is_refused(learner_key, verifier):
+    signature = bytearray(sign_model(learner_key, "door", ID, 3))
+    for i in (0, 31, 63):
+        flipped = bytearray(signature)
+        flipped[i] ^= 0x01
+        assert _refused(verifier, "door", ID, 3, bytes(flipped)) == "bad_signature"
+
+
+@pytest.mark.parametrize("task,model_id,version", [("cake", ID, 3), ("door", OTHER_ID, 3), ("door", ID, 4),
+                                                   ("door", ID[:-1] + "c", 3)])  # fmt: skip
+def test_a_signature_moved_to_another_task_id_or_version_is_refused(learner_key, verifier, task, model_id,
+                                                                   version):  # fmt: skip
+    signature = sign_model(learner_key, "door", ID, 3)
+    assert _refused(verifier, task, model_id, version, signature) == "bad_signature"
+
+
+def test_a_signature_of_another_key_is_refused(verifier):
+    forger = Ed25519PrivateKey.generate()
+    assert _refused(verifier, "door", ID, 3, sign_model(forger, "door", ID, 3)) == "bad_signature"
+
+
+@pytest.mark.parametrize("signature,reason", [(b"", "unsigned"), (b"\x00" * 64, "bad_signature"),
+                                              (b"\x01" * 63, "bad_signature"), (b"\x01" * 65, "bad_signature")])
+def test_no_signature_or_one_of_the_wrong_length_is_refused(verifier, signature, reason):
+    assert _refused(verifier, "door", ID, 3, signature) == reason
+
+
+def test_during_a_rotation_both_keys_verify_and_the_error_names_them(learner_key):
+    new_key = Ed25519PrivateKey.generate()
+    both = ModelVerifier([learner_key.public_key(), new_key.public_key()])
+    both.verify("door", ID, 3, sign_model(learner_key, "door", ID, 3))
+    both.verify("door", ID, 3, sign_model(new_key, "door", ID, 3))
+    with pytest.raises(ModelSignatureError) as info:
+        both.verify("door", ID, 3, sign_model(Ed25519PrivateKey.generate(), "door", ID, 3))
+    assert fingerprint(learner_key) in str(info.value) and fingerprint(new_key.public_key()) in str(info.value)
+
+
+def test_an_unverified_verifier_accepts_anything_and_says_so():
+    unverified = ModelVerifier.unverified()
+    unverified.verify("door", ID, 3, b"")
+    unverified.verify("door", ID, 3, b"garbage")
+    assert not unverified.verifies and "UNVERIFIED" in unverified.description
+
+
+def test_a_verifier_needs_an_ed25519_public_key(learner_key):
+    with pytest.raises(ValueError):
+        ModelVerifier([])
+    with pytest.raises(TypeError):
+        ModelVerifier([learner_key])  # the private key: give the public one
+    assert ModelVerifier([learner_key.public_key()]).verifies
+
+
+# -- key files ------------------------------------------------------------------------------
+def test_a_key_pair_in_a_directory_private_0600_public_readable(tmp_path):
+    key_path, pub_path = make_signing_key(tmp_path)
+    assert key_path.name == MODEL_SIGNING_KEY and pub_path.name == MODEL_VERIFY_KEY
+    assert stat.S_IMODE(key_path.stat().st_mode) == 0o600
+    key, (pub,) = read_signing_key(key_path), read_verify_keys([pub_path])
+    ModelVerifier([pub]).verify("door", ID, 1, sign_model(key, "door", ID, 1))
+    assert b"PRIVATE" not in pub_path.read_bytes()
+
+
+def test_a_pair_is_never_replaced_silently_and_rotation_keeps_the_old_public_key(tmp_path):
+    key_path, pub_path = make_signing_key(tmp_path)
+    old_key, old_pub = read_signing_key(key_path), pub_path.read_bytes()
+    with pytest.raises(pki.PkiError, match="already holds a model-signing key"):
+        make_signing_key(tmp_path)
+    make_signing_key(tmp_path, rotate=True)
+    assert (tmp_path / PREVIOUS_VERIFY_KEY).read_bytes() == old_pub
+    new_key = read_signing_key(key_path)
+    assert fingerprint(new_key) != fingerprint(old_key)
+    (new_pub,) = read_verify_keys([pub_path])
+    assert _refused(ModelVerifier([new_pub]), "door", ID, 1, sign_model(old_key, "door", ID, 1)) == "bad_signature"
+
+
+def test_key_files_that_are_missing_or_of_the_wrong_kind_are_setting_errors(tmp_path):
+    key_path, pub_path = make_signing_key(tmp_path)
+    with pytest.raises(InvalidSettingsError, match="cannot be read"):
+        read_signing_key(tmp_path / "absent.key")
+    with pytest.raises(InvalidSettingsError, match="as a public key"):
+        read_verify_keys([key_path])  # a private key given where the public one belongs
+    with pytest.raises(InvalidSettingsError, match="cannot be read"):
+        read_signing_key(pub_path)
+    pki.make_ca(tmp_path / "ca")
+    with pytest.raises(InvalidSettingsError, match="not Ed25519"):
+        read_signing_key(tmp_path / "ca" / pki.CA_KEY)  # an EC key
+
+
+def test_the_learner_makes_its_key_once_and_reuses_it(tmp_path):
+    key, pub_path, created = signing_key_in(tmp_path / "data")
+    assert created and pub_path == tmp_path / "data" / MODEL_VERIFY_KEY
+    again, _, created_again = signing_key_in(tmp_path / "data")
+    assert not created_again and fingerprint(again) == fingerprint(key)
+    pub_path.unlink()  # a lost .pub is rewritten from the .key
+    signing_key_in(tmp_path / "data")
+    assert fingerprint(read_verify_keys([pub_path])[0]) == fingerprint(key)
+
+
+def test_throwaway_pki_and_rehab_pki_make_a_pair_and_hand_each_role_its_half(tmp_path, capsys):
+    p = pki.throwaway_pki(tmp_path / "run", ["learner", "assist-hd2-1", "gateway-hd2-1"])
+    assert p.model_signing_key.is_file() and p.model_verify_key.is_file()
+    assert p.args("learner")[-2:] == ["--model-signing-key", str(p.model_signing_key)]
+    assert p.args("assist-hd2-1")[-2:] == ["--model-verify-key", str(p.model_verify_key)]
+    assert p.env("learner")["REHAB_MODEL_SIGNING_KEY"] == str(p.model_signing_key)
+    assert p.env("assist-hd2-1")["REHAB_MODEL_VERIFY_KEY"] == str(p.model_verify_key)
+    assert "REHAB_MODEL_SIGNING_KEY" not in p.env("assist-hd2-1")
+    gateway = p.env("gateway-hd2-1")
+    assert not {"REHAB_MODEL_SIGNING_KEY", "REHAB_MODEL_VERIFY_KEY"} & set(gateway)
+    assert "--model-verify-key" not in p.args("gateway-hd2-1")
+
+    clinic = tmp_path / "clinic"
+    assert rehab_main(["pki", "init", "--dir", str(clinic)]) == 0
+    first = read_signing_key(clinic / MODEL_SIGNING_KEY)
+    assert fingerprint(first) in capsys.readouterr().out
+    assert rehab_main(["pki", "model-key", "--dir", str(clinic)]) == 2  # exists: refused
+    assert rehab_main(["pki", "model-key", "--dir", str(clinic), "--rotate"]) == 0
+    assert fingerprint(read_signing_key(clinic / MODEL_SIGNING_KEY)) != fingerprint(first)
+    assert (clinic / PREVIOUS_VERIFY_KEY).is_file()
+
