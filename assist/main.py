@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
+from typing import Mapping
 
 from rehab.lifecycle import stop_event
 from wire.keys import Keys
+from wire.errors import InvalidSettingsError
 from wire.network import NetworkSettings, add_network_arguments
 
 
@@ -16,8 +19,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force-limit", type=float, default=None, help="assist saturation per axis, N")
     parser.add_argument("--fixed-gains", action="store_true",
                         help="use the fixed-gain PID (K0, I0, D0) for every trial, for comparison")
+    parser.add_argument("--model-verify-key", action="append", default=None, metavar="PEM",
+                        help="the learner's model-signing public key (model-signing.pub); repeatable, for a "
+                             "key rotation (env REHAB_MODEL_VERIFY_KEY, comma-separated). Required with TLS")
     parser.add_argument("--log-level", default="INFO")
     add_network_arguments(parser)
+
+
+def model_verifier(args: argparse.Namespace, network: NetworkSettings, env: Mapping[str, str] | None = None):
+    """The verifier of the learner's model signatures: keys from ``--model-verify-key`` (else
+    ``REHAB_MODEL_VERIFY_KEY``); none is refused on the secure bus (``verifier_for``)."""
+    from assist.model_intake import verifier_for
+    from wire.model_signing import read_verify_keys
+
+    env = os.environ if env is None else env
+    given = args.model_verify_key or [env.get("REHAB_MODEL_VERIFY_KEY", "")]
+    paths = [p.strip() for item in given for p in item.split(",") if p.strip()]
+    return verifier_for(read_verify_keys(paths), network.secure)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,7 +48,12 @@ def run(args: argparse.Namespace) -> int:
     # The hot path (a zenoh callback thread) shares the GIL with the model worker: hand it over
     # every 0.5 ms (default 5 ms) so a model being prepared never delays a command past its hold.
     sys.setswitchinterval(0.0005)
-    network = NetworkSettings.from_args(args)
+    try:
+        network = NetworkSettings.from_args(args)
+        verifier = model_verifier(args, network)
+    except InvalidSettingsError as exc:
+        print(f"rehab assist: {exc}", file=sys.stderr)
+        return 2
     pid = AdaptivePidSettings()
     if args.force_limit is not None:
         pid = replace(pid, force_limit_n=args.force_limit)
@@ -39,8 +62,8 @@ def run(args: argparse.Namespace) -> int:
     keys = Keys(network.prefix, args.device_id)
     stop = stop_event()
     with network.open_session() as session:
-        service = AssistService(session, keys, AssistServiceSettings(pid=pid))
-        logging.info("assisting %s (prefix %s)", args.device_id, network.prefix)
+        service = AssistService(session, keys, AssistServiceSettings(pid=pid), verifier=verifier)
+        logging.info("assisting %s (prefix %s); %s", args.device_id, network.prefix, verifier.description)
         try:
             stop.wait()
         finally:

@@ -2,8 +2,9 @@
 
 Hot path (zenoh's network thread, ``indirect=False`` callback — ZENOH_NOTES measured it best):
 decode the state, one controller step, encode and publish the command, add the sample to the
-trial's performance sums. Nothing else happens there: models are fetched, verified and prepared
-on a worker thread; session events arrive on their own (reliable) subscriber. Neither touches the
+trial's performance sums. Nothing else happens there: models are fetched, verified (the
+learner's signature and the content id: :mod:`assist.model_intake`) and prepared on a worker
+thread; session events arrive on their own (reliable) subscriber. Neither touches the
 controller directly: both post to an inbox that the hot path drains at the start of a cycle, so
 the controller is only ever mutated on the hot path's thread — a model swap or a trial start
 takes effect exactly between two cycles, and a command's ``model_version`` and
@@ -37,8 +38,8 @@ import zenoh
 
 from assist.adaptive_pid import AdaptivePidSettings
 from assist.controller import AssistController, PreparedModel
+from assist.model_intake import ModelRefused, check_announcement, check_blob
 from assist.performance import TrialPerformance
-from learner.model_package import ModelPackage
 from wire import qos
 from wire.keys import Keys
 from wire.messages import (
@@ -53,7 +54,8 @@ from wire.messages import (
     encode,
     encode_command,
 )
-from wire.rpc import call, reply_bytes
+from wire.model_signing import ModelVerifier
+from wire.rpc import PeerUnavailable, RemoteError, call, reply_bytes
 from wire.state_batch import StateBatch
 
 log = logging.getLogger("rehab.assist")
@@ -122,9 +124,13 @@ class AssistService:
     """Closes the loop for one device; ``close()`` to stop (commands stop, the watchdog acts)."""
 
     def __init__(self, session, keys: Keys, settings: AssistServiceSettings | None = None,
-                 instance: str | None = None):
+                 instance: str | None = None, verifier: ModelVerifier | None = None):
+        """``verifier`` decides which signed models are used (``assist.model_intake.verifier_for``;
+        None: unverified, for tests that hand models in directly)."""
         self.session, self.keys = session, keys
         self.settings = settings or AssistServiceSettings()
+        self.verifier = verifier or ModelVerifier.unverified()
+        self._refusals_logged: set[str] = set()  # reasons already logged (a flood logs once)
         self.instance = instance or keys.device_id or "assist"
         pid = self.settings.pid
         from dataclasses import replace
@@ -401,30 +407,46 @@ class AssistService:
         self._begin_trial(record.task, trial_id, record.session_id, record.assist, "adaptive")
 
     def _load(self, ann: ModelAnnouncement) -> None:
-        current = self.models.get(ann.task)
-        if current is not None and current.model_id == ann.model_id:
-            return
+        """Verify, fetch, verify again and prepare an announced version (worker thread); any
+        refusal is counted by reason and the task keeps its last good model."""
         try:
-            blob: ModelBlob = call(self.session, ann.key, "get", {}, self.settings.fetch_timeout_s, payload_type=ModelBlob)
-            if blob.model_id != ann.model_id:
-                raise ValueError(f"fetched {blob.model_id[:12]} but {ann.model_id[:12]} was announced")
-            package = ModelPackage.from_bytes(blob.body)
-            if package.version_id != ann.model_id:
-                raise ValueError("package content does not match its id")
+            # Verified first, even for the version already held: a forged announcement is
+            # counted, and never makes us fetch anything.
+            key = check_announcement(ann, self.verifier, self.keys)
+            current = self.models.get(ann.task)
+            if current is not None and current.model_id == ann.model_id:
+                return
+            try:
+                blob: ModelBlob = call(self.session, key, "get", {}, self.settings.fetch_timeout_s,
+                                       payload_type=ModelBlob)  # fmt: skip
+            except (PeerUnavailable, RemoteError) as exc:
+                raise ModelRefused("unavailable", str(exc)) from None
+            package = check_blob(ann, blob, self.verifier)
             prepared = PreparedModel(package.load_model(), tuple(package.axes), package.stiffness_n_m,
                                      package.damping_n_s_m, version=ann.version, model_id=ann.model_id)
             # Warm the prediction path once so the first real cycle pays no first-call costs.
             zeros = [0.0] * len(prepared.axes)
             prepared.reference(zeros, 0.0, by_time=False)
             prepared.reference(zeros, 0.0, by_time=True)
+        except ModelRefused as exc:
+            self._refuse(ann, exc.reason, exc.detail)
+            return
         except Exception as exc:  # noqa: BLE001 - whatever is wrong with a new model, keep the last good one
-            # PeerUnavailable/RemoteError (fetch), ValueError (package, model, axes), ZError (a
-            # bad key in the announcement), anything a corrupt blob makes the decoder raise.
-            self.stats["models_rejected"] += 1
-            log.warning("model %s v%s of %s rejected; keeping the last good one: %s",
-                        ann.model_id[:12], ann.version, ann.task, exc)
+            # ValueError (model, axes), ZError, anything a corrupt model makes its decoder raise.
+            self._refuse(ann, "bad_model", f"{type(exc).__name__}: {exc}")
             return
         self._accept_model(ann.task, prepared)
+
+    def _refuse(self, ann: ModelAnnouncement, reason: str, detail: str) -> None:
+        """Count a refused version (``rejected.model.<reason>`` and ``models_rejected`` in the
+        status); log each reason once, so a forger's flood cannot flood the log."""
+        self.counters["model"].reject(reason, detail)
+        self.stats["models_rejected"] += 1
+        level = logging.DEBUG if reason in self._refusals_logged else logging.WARNING
+        self._refusals_logged.add(reason)
+        log.log(level, "model %s v%s of %r refused (%s); keeping the last good one: %s (further '%s' "
+                "refusals are counted in the status, not logged)", ann.model_id[:12], ann.version, ann.task,
+                reason, detail, reason)  # fmt: skip
 
     def _accept_model(self, task: str, prepared: PreparedModel) -> None:
         """Keep a verified model as ``task``'s last good one; a running trial of ``task`` swaps
@@ -443,6 +465,7 @@ class AssistService:
                 "assisting": {"trial_id": self._run_trial, "task": self._run_task,
                               "model_version": prepared.version if prepared else 0},
                 "models": {t: {"version": m.version, "model_id": m.model_id} for t, m in list(self.models.items())},
+                "model_verification": self.verifier.description,
                 "rejected": {k: c.snapshot() for k, c in self.counters.items()}}
 
     def _status_loop(self) -> None:

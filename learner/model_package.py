@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import msgpack
 import numpy as np
 
-__all__ = ["ModelPackage", "PackageFormatError", "PACKAGE_SCHEMA"]
+__all__ = ["ModelPackage", "PackageFormatError", "PackageTampered", "PACKAGE_SCHEMA"]
 
 PACKAGE_SCHEMA = 1
 _MAGIC = "rehab-model-package"
@@ -24,6 +24,10 @@ MAX_PACKAGE_BYTES = 16 * 1024 * 1024
 
 class PackageFormatError(ValueError):
     """A model package blob is corrupt, truncated, tampered with or of an unknown schema."""
+
+
+class PackageTampered(PackageFormatError):
+    """A well-formed package whose body does not match its own hash: changed after it was made."""
 
 
 def _matrix(value) -> list:
@@ -95,7 +99,7 @@ def _verified_body(blob: bytes) -> dict:
         outer = msgpack.unpackb(bytes(blob), raw=False)
         packed, digest = outer["body"], outer["sha256"]
         if hashlib.sha256(packed).digest() != digest:
-            raise PackageFormatError("model package hash mismatch: corrupt or tampered")
+            raise PackageTampered("model package hash mismatch: corrupt or tampered")
         body = msgpack.unpackb(packed, raw=False)
     except PackageFormatError:
         raise

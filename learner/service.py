@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from learner.model_package import ModelPackage
 from learner.recording import RecordedTrial, RecordingRefused, RecordingStore, TrialRecording
@@ -33,6 +34,7 @@ from wire.messages import (
     TrialRecord,
     encode,
 )
+from wire.model_signing import sign_model
 from wire.rpc import PeerUnavailable, RemoteError, call, serve_control
 from wire.state_batch import StateBatch
 
@@ -79,8 +81,14 @@ class LearnerService:
     """Owns the learner's disk state and its Zenoh declarations; ``close()`` to stop."""
 
     def __init__(self, session, keys: Keys, data_dir: str | Path, specs: dict[str, TrainingSpec],
-                 instance: str = "learner-1", repair_timeout_s: float = 5.0):
+                 instance: str = "learner-1", repair_timeout_s: float = 5.0,
+                 signing_key: Ed25519PrivateKey | None = None):  # fmt: skip
+        """``signing_key`` signs every announcement and blob (``wire.model_signing``); without
+        one they go out unsigned, which a verifying assist refuses."""
         self.session, self.keys, self.specs, self.instance = session, keys, specs, instance
+        self.signing_key = signing_key
+        if signing_key is None:
+            log.warning("no model-signing key: models are announced UNSIGNED (assists that verify refuse them)")
         root = Path(data_dir)
         self.store = RecordingStore(root / "trials")
         self.registry = ModelRegistry(root / "models")
@@ -385,6 +393,12 @@ class LearnerService:
         return version
 
     # -- models on the wire ------------------------------------------------------------------
+    def _signature(self, version: ModelVersion) -> bytes:
+        # Signed when sent, with the key held now: a rotated key re-signs every version.
+        if self.signing_key is None:
+            return b""
+        return sign_model(self.signing_key, version.task, version.version_id, version.version)
+
     def _announcement(self, version: ModelVersion) -> ModelAnnouncement:
         self._announce_seq += 1
         return ModelAnnouncement(
@@ -392,7 +406,7 @@ class LearnerService:
             version=version.version, size_bytes=version.size_bytes,
             n_components=int(version.metadata.get("n_components", 0)),
             created_at=float(version.metadata.get("created_at", 0.0)),
-            key=self.keys.model_version(version.task, version.version_id))
+            key=self.keys.model_version(version.task, version.version_id), signature=self._signature(version))
 
     def _announce(self, version: ModelVersion) -> None:
         pub = self._announcers.get(version.task)
@@ -423,7 +437,8 @@ class LearnerService:
         except RegistryError:
             return  # not ours / unknown: no reply, the caller times out or asks elsewhere
         blob = ModelBlob(seq=version.version, stamp_ns=time.time_ns(), task=task, model_id=version_id,
-                         version=version.version, content_type=CONTENT_TYPE, body=body)
+                         version=version.version, content_type=CONTENT_TYPE, body=body,
+                         signature=self._signature(version))  # fmt: skip
         query.reply(self.keys.model_version(task, version_id), encode(blob))
 
     # -- status ------------------------------------------------------------------------------

@@ -8,9 +8,11 @@ which model computed them (``model_version``), their flags, and whom they name.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -370,3 +372,114 @@ def test_controller_model_can_be_cleared_and_set_again():
     ctl.set_model(door_model(2))
     out = ctl.step(1, 0.302, zero, zero, zero, x)
     assert out.force_n[0] > 0.0 and not out.flags & AssistFlag.NO_MODEL
+
+
+# -- signed models: what the worker takes from the learner -------------------------------------
+class _Reply:
+    def __init__(self, data: bytes) -> None:
+        self.ok = _Sample(data)
+        self.err = None
+
+
+class ModelServingSession(FakeSession):
+    """A FakeSession whose ``get`` answers model-version keys with the blobs the test serves
+    (as the learner's queryable would); records every key asked."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.blobs: dict[str, bytes] = {}
+        self.asked: list[str] = []  # model versions asked for (not the worker's 'current' queries)
+
+    def get(self, key, **_):
+        if "/versions/" in str(key):
+            self.asked.append(str(key))
+        return [_Reply(self.blobs[str(key)])] if str(key) in self.blobs else []
+
+
+@pytest.fixture(scope="module")
+def door_packages():
+    """Two door versions with a real fitted model (what PreparedModel loads)."""
+    from learner import ImpedanceModel
+    from learner.model_package import ModelPackage
+    from learner.synthetic import door_demonstrations
+
+    demos = door_demonstrations(n_trials=2, seed=0, stiffness_n_m=200.0, damping_n_s_m=5.0)
+    blob = ImpedanceModel(n_components=3, random_state=0).fit(demos).to_bytes()
+    return [ModelPackage(task="door", axes=(0,), stiffness_n_m=200.0, damping_n_s_m=5.0, model_blob=blob,
+                         metadata={"n_components": 3, "note": n}) for n in ("v1", "v2")]  # fmt: skip
+
+
+@pytest.fixture
+def signed_assist():
+    """An assist that verifies with the learner's key; ``serve(pkg, version, ...)`` makes the
+    learner's announcement of a version and serves its blob."""
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    from wire import ModelAnnouncement, ModelBlob
+    from wire.model_signing import ModelVerifier, sign_model
+
+    learner_key = Ed25519PrivateKey.generate()
+    session = ModelServingSession()
+    service = AssistService(session, KEYS, verifier=ModelVerifier([learner_key.public_key()]))
+
+    def serve(pkg, version: int, key=learner_key, body: bytes | None = None) -> ModelAnnouncement:
+        model_id = pkg.version_id
+        signature = sign_model(key, "door", model_id, version)
+        at = KEYS.model_version("door", model_id)
+        session.blobs[at] = encode(ModelBlob(
+            seq=1, stamp_ns=time.time_ns(), task="door", model_id=model_id, version=version,
+            content_type="application/x-rehab-model-package+msgpack",
+            body=pkg.to_bytes() if body is None else body, signature=signature))  # fmt: skip
+        return ModelAnnouncement(seq=version, stamp_ns=time.time_ns(), task="door", model_id=model_id,
+                                 version=version, size_bytes=0, n_components=3, created_at=0.0, key=at,
+                                 signature=signature)  # fmt: skip
+
+    try:
+        yield Driver(service, session), service, session, serve
+    finally:
+        service.close()
+
+
+def test_a_forged_or_tampered_model_is_refused_counted_and_the_last_good_one_kept(signed_assist, door_packages,
+                                                                                 caplog):  # fmt: skip
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    drive, service, session, serve = signed_assist
+    v1, v2 = door_packages
+    service._load(serve(v1, 1))  # the learner's genuine v1
+    assert service.models["door"].model_id == v1.version_id
+    drive.start(1, "door")
+    assert all(c.model_version == 1 and not c.flags & CommandFlags.NO_MODEL for c in drive.states(1, 20))
+
+    genuine_v2 = serve(v2, 2)
+    v2_key = genuine_v2.key
+    forged = serve(v2, 2, key=Ed25519PrivateKey.generate())  # the right model, another key
+    asked = len(session.asked)
+    with caplog.at_level(logging.WARNING, logger="rehab.assist"):
+        service._load(forged)
+        service._load(forged)  # a second one: counted, not logged again
+        service._load(replace(genuine_v2, signature=b""))  # unsigned
+        service._load(replace(genuine_v2, version=7))  # the learner's signature of v2, re-labelled v7
+        assert session.asked[asked:] == [], "a forged announcement made the assist fetch"
+        body = bytearray(v2.to_bytes())
+        body[len(body) // 2] ^= 0x01
+        service._load(serve(v2, 2, body=bytes(body)))  # genuine announcement, tampered blob
+        service._load(serve(v2, 2, body=v1.to_bytes()))  # genuine announcement, another package
+        assert session.asked[asked:] == [v2_key, v2_key]
+
+    counters = service.status_counters()
+    assert counters["rejected"]["model"] == {"bad_signature": 3, "unsigned": 1, "tampered": 2}
+    assert counters["models_rejected"] == 6 and counters["model_swaps"] == 1
+    assert counters["models"]["door"] == {"version": 1, "model_id": v1.version_id}
+    assert counters["model_verification"].startswith("models verified with key")
+    after = drive.states(1, 20)
+    assert all(c.model_version == 1 and not c.flags & (CommandFlags.NO_MODEL | CommandFlags.MODEL_SWAPPED)
+               for c in after)  # fmt: skip
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert [w.split("(")[1].split(")")[0] for w in warnings] == ["bad_signature", "unsigned", "tampered"]
+
+    # the positive control: the learner's genuine v2 is taken, between two cycles
+    service._load(serve(v2, 2))
+    swapped = drive.states(1, 20)
+    assert [c.model_version for c in swapped] == [2] * 20 and swapped[0].flags & CommandFlags.MODEL_SWAPPED
+    assert service.status_counters()["models_rejected"] == 6

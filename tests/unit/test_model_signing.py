@@ -178,3 +178,53 @@ def test_throwaway_pki_and_rehab_pki_make_a_pair_and_hand_each_role_its_half(tmp
     assert fingerprint(read_signing_key(clinic / MODEL_SIGNING_KEY)) != fingerprint(first)
     assert (clinic / PREVIOUS_VERIFY_KEY).is_file()
 
+
+# -- the services' flags (rehab learner / rehab assist) ------------------------------------------
+def _args(module, argv):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    module.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_the_learner_signs_with_the_flag_else_the_env_else_a_key_of_its_own(tmp_path, caplog):
+    from learner import main as learner_main
+
+    clinic = pki.throwaway_pki(tmp_path / "pki", ["learner"])
+    other_key, _ = make_signing_key(tmp_path / "other")
+    data = tmp_path / "data"
+    flag = _args(learner_main, ["--data", str(data), "--model-signing-key", str(clinic.model_signing_key)])
+    env = {"REHAB_MODEL_SIGNING_KEY": str(other_key)}
+    clinic_fp = fingerprint(read_signing_key(clinic.model_signing_key))
+    assert fingerprint(learner_main.model_signing_key(flag, env)) == clinic_fp
+    plain = _args(learner_main, ["--data", str(data)])
+    assert fingerprint(learner_main.model_signing_key(plain, env)) == fingerprint(read_signing_key(other_key))
+    assert not (data / MODEL_SIGNING_KEY).exists()
+    with caplog.at_level("WARNING"):
+        own = learner_main.model_signing_key(plain, {})
+    assert (data / MODEL_SIGNING_KEY).is_file() and str(data / MODEL_VERIFY_KEY) in caplog.text
+    assert fingerprint(learner_main.model_signing_key(plain, {})) == fingerprint(own)
+    with pytest.raises(InvalidSettingsError):
+        learner_main.model_signing_key(_args(learner_main, ["--model-signing-key", str(tmp_path / "none")]), {})
+
+
+def test_the_assist_verifies_with_the_flags_else_the_env_and_needs_a_key_on_the_secure_bus(tmp_path):
+    from assist import main as assist_main
+    from wire.network import NetworkSettings
+
+    clinic = pki.throwaway_pki(tmp_path / "pki", ["assist-hd2-1"])
+    _, old_pub = make_signing_key(tmp_path / "old")
+    secure = NetworkSettings(connect=("tls/127.0.0.1:7447",), tls=clinic.tls("assist-hd2-1"))
+    plain = NetworkSettings()
+    both = _args(assist_main, ["--model-verify-key", str(clinic.model_verify_key), "--model-verify-key", str(old_pub)])
+    assert len(assist_main.model_verifier(both, secure, {}).keys) == 2
+    env = {"REHAB_MODEL_VERIFY_KEY": f"{clinic.model_verify_key},{old_pub}"}
+    assert len(assist_main.model_verifier(_args(assist_main, []), secure, env).keys) == 2
+    assert len(assist_main.model_verifier(both, secure, env).keys) == 2  # flags win, not added to
+    with pytest.raises(InvalidSettingsError, match="no model verify key"):
+        assist_main.model_verifier(_args(assist_main, []), secure, {})
+    assert not assist_main.model_verifier(_args(assist_main, []), plain, {}).verifies
+    with pytest.raises(InvalidSettingsError, match="as a public key"):
+        assist_main.model_verifier(_args(assist_main, ["--model-verify-key", str(clinic.model_signing_key)]),
+                                   secure, {})  # fmt: skip
