@@ -282,6 +282,83 @@ def test_a_stranger_cannot_read_a_devices_state(clients):
     assert leaked == [], f"states leaked to {sorted(set(leaked))}"
 
 
+# -- (f) signed models: the learner's certificate without its signing key ------------------
+@pytest.mark.slow
+def test_a_forged_or_tampered_model_is_refused_counted_and_the_last_good_one_kept(bus, clients):
+    """The real assist process (with the learner's public key, ``pki.args``) and a client holding
+    the learner's certificate — which the ACL lets announce and serve models — but not its
+    signing key: a forged announcement and a tampered blob are refused and counted in the
+    assist's status, which keeps the genuine version; the genuine next version is then taken."""
+    from dataclasses import replace
+
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    from wire import ModelAnnouncement, ModelBlob, ServiceStatus, encode
+    from wire.messages import DecodeCounters
+    from wire.model_signing import read_signing_key, sign_model
+
+    good = door_package(0)
+    newer = replace(good, metadata={**good.metadata, "seed": 1})  # another version id, same model
+    learner_key = read_signing_key(bus.pki.model_signing_key)
+    blobs: dict[str, bytes] = {}
+
+    def announce(pkg, version: int, key=learner_key, body: bytes | None = None) -> bytes:
+        """The announcement of ``pkg`` as ``version`` signed with ``key``; its blob is served."""
+        model_id = pkg.version_id
+        at = KEYS.model_version("door", model_id)
+        signature = sign_model(key, "door", model_id, version)
+        blobs[at] = encode(ModelBlob(seq=version, stamp_ns=time.time_ns(), task="door", model_id=model_id,
+                                     version=version, content_type="application/x-rehab-model-package+msgpack",
+                                     body=pkg.to_bytes() if body is None else body, signature=signature))
+        return encode(ModelAnnouncement(seq=version, stamp_ns=time.time_ns(), task="door", model_id=model_id,
+                                        version=version, size_bytes=0, n_components=6, created_at=time.time(),
+                                        key=at, signature=signature))  # fmt: skip
+
+    learner = clients("learner")
+    current = announce(good, 1)
+    learner.declare_queryable("rehab/models/*/current", lambda q: q.reply(KEYS.model_current("door"), current))
+    learner.declare_queryable("rehab/models/*/versions/*", lambda q: str(q.key_expr) in blobs and q.reply(
+        q.key_expr, blobs[str(q.key_expr)]))  # fmt: skip
+    api = clients("api")
+    statuses: list = []
+    counters = DecodeCounters()
+    api.declare_subscriber(KEYS.assist_status, lambda s: statuses.append(
+        counters.try_decode(s.payload.to_bytes(), ServiceStatus)))  # fmt: skip
+    assist = ServiceProcess(bus.group, ["assist", "--device-id", DEVICE, "--connect", bus.endpoint,
+                                        *bus.pki.args("assist-hd2-1")], "assist-signed")  # fmt: skip
+    try:
+        def status() -> dict:
+            assert assist.alive(), assist.output()[-3000:]
+            return next((st.counters for st in reversed(statuses) if st is not None), {})
+
+        def door() -> str:
+            return status().get("models", {}).get("door", {}).get("model_id", "")
+
+        def refused(reason: str) -> int:
+            return status().get("rejected", {}).get("model", {}).get(reason, 0)
+
+        wait_for(lambda: door() == good.version_id, 60, 0.1, "the assist to take the learner's signed v1")
+        forged = announce(newer, 2, key=Ed25519PrivateKey.generate())
+        wait_for(lambda: learner.put(KEYS.model_current("door"), forged) or refused("bad_signature") >= 1,
+                 30, 0.2, "the forged announcement to be refused")  # fmt: skip
+        body = bytearray(newer.to_bytes())
+        body[len(body) // 2] ^= 0x01
+        tampered = announce(newer, 2, body=bytes(body))  # the learner's signature, altered bytes
+        wait_for(lambda: learner.put(KEYS.model_current("door"), tampered) or refused("tampered") >= 1,
+                 30, 0.2, "the tampered blob to be refused")  # fmt: skip
+        after = status()
+        assert door() == good.version_id and after["models"]["door"]["version"] == 1
+        assert after["models_rejected"] >= 2 and after["model_swaps"] == 1
+        assert after["model_verification"].startswith("models verified with key")
+        # the positive control: the genuine v2 through the same path is taken
+        genuine = announce(newer, 2)
+        wait_for(lambda: learner.put(KEYS.model_current("door"), genuine) or door() == newer.version_id,
+                 30, 0.2, "the genuine v2 to be taken")  # fmt: skip
+        assert "Traceback" not in assist.output(), assist.output()[-3000:]
+    finally:
+        assist.stop()
+
+
 # -- liveliness (zenoh #1562 reported tokens passing a deny-all ACL) ------------------------
 def test_liveliness_tokens_are_filtered_by_the_acl(clients):
     api = clients("api")
