@@ -315,14 +315,17 @@ def _run_device(args: argparse.Namespace) -> int:
 
 
 # -- orchestration ----------------------------------------------------------------------------
-def _model_server(session):
-    """Serve one door model (current + version) the way the learner does; returns the declarations."""
+def _model_server(session, signing_key=None):
+    """Serve one door model (current + version) the way the learner does, signed with
+    ``signing_key`` (the run's model-signing key: an assist on the secure bus refuses unsigned
+    models); returns the declarations."""
     from learner import ImpedanceModel
     from learner.model_package import ModelPackage
     from learner.synthetic import door_demonstrations
     from simulator.people import NOMINAL_DAMPING_N_S_M, NOMINAL_STIFFNESS_N_M
     from wire.keys import Keys
     from wire.messages import ModelAnnouncement, ModelBlob, encode
+    from wire.model_signing import sign_model
 
     demos = door_demonstrations(n_trials=3, seed=0, stiffness_n_m=NOMINAL_STIFFNESS_N_M,
                                 damping_n_s_m=NOMINAL_DAMPING_N_S_M)  # fmt: skip
@@ -330,9 +333,11 @@ def _model_server(session):
     pkg = ModelPackage("door", (0,), NOMINAL_STIFFNESS_N_M, NOMINAL_DAMPING_N_S_M, model.to_bytes(), {})
     body, model_id, keys = pkg.to_bytes(), pkg.version_id, Keys()
     version_key = keys.model_version("door", model_id)
+    signature = sign_model(signing_key, "door", model_id, 1) if signing_key is not None else b""
     ann = encode(ModelAnnouncement(1, time.time_ns(), "door", model_id, 1, len(body), model.n_components_,
-                                   time.time(), version_key))  # fmt: skip
-    blob = encode(ModelBlob(1, time.time_ns(), "door", model_id, 1, "application/x-rehab-gmm+msgpack", body))
+                                   time.time(), version_key, signature))  # fmt: skip
+    blob = encode(ModelBlob(1, time.time_ns(), "door", model_id, 1, "application/x-rehab-gmm+msgpack", body,
+                            signature))  # fmt: skip
     return [
         session.declare_queryable("rehab/models/*/current", lambda q: q.reply(keys.model_current("door"), ann)),
         session.declare_queryable(version_key, lambda q: q.reply(version_key, blob)),
