@@ -1,11 +1,14 @@
 """``rehab bench loop``: the state→command round trip over Zenoh beside a plain-socket floor.
 
-    rehab bench loop [--seconds 20] [--pairs 1,2,4] [--stream-rate-hz 250,1000]
+    rehab bench loop [--seconds 20] [--pairs 1,2,4] [--stream-rate-hz 250,1000] [--bus tls,tcp]
 
 For each stream rate (250: the default multi-rate loop, 4 samples a message; 1000: the
-per-sample round trip) and each pair count N, two runs with the same process layout:
+per-sample round trip) and each pair count N, runs with the same process layout:
 
-* **zenoh** — a router, N gateways and N assists, each its own process. The gateways are the
+* **zenoh**, once per ``--bus``: ``tls`` is the clinic's path (a throwaway CA, mTLS on every
+  link, the router's access control), ``tcp`` plain TCP (``REHAB_INSECURE``); the report gives
+  ``tls_vs_tcp`` ratios, the cost of securing the bus measured in the same run. A router, N
+  gateways and N assists, each its own process. The gateways are the
   real ``gateway`` code (GatewayService + GatewayCore + the MuJoCo stand-in, 1 kHz on absolute
   deadlines) started as ``bench loop --role gateway``, which only adds a timestamp when each
   state is handed to its publisher and when each command arrives (its ``state_seq`` names the
@@ -53,6 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pairs", default="1,2,4", help="pair counts, comma-separated (default 1,2,4)")
     parser.add_argument("--stream-rate-hz", default="250,1000",
                         help="state message rates to compare, comma-separated (default 250,1000)")
+    parser.add_argument("--bus", default="tls,tcp",
+                        help="zenoh transports to compare: tls (mTLS + ACL), tcp (plain); default both")
     parser.add_argument("--warmup-s", type=float, default=2.0, help="warm-up before each window (default 2)")
     parser.add_argument("--keep-logs", action="store_true", help="keep the run directory and print its path")
     # Internal: the roles the orchestrator starts as processes.
@@ -145,12 +150,10 @@ def _run_gateway(args: argparse.Namespace) -> int:
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    settings = NetworkSettings.from_args(gargs)
+    settings = NetworkSettings.from_args(gargs).require_secure()
     with settings.open_session() as session:
         service = GatewayService(session, Keys(settings.prefix, args.device_id), factory)
-        assist_alive = Keys(settings.prefix, args.device_id).alive("assist", args.device_id)
-        driver = threading.Thread(target=_drive_gateway, args=(service.core, args, rt, stop, session, assist_alive),
-                                  daemon=True)
+        driver = threading.Thread(target=_drive_gateway, args=(service.core, args, rt, stop), daemon=True)
         driver.start()
         try:
             service.run(stop)
@@ -159,14 +162,13 @@ def _run_gateway(args: argparse.Namespace) -> int:
     return 0
 
 
-def _drive_gateway(core, args: argparse.Namespace, rt: RoundTrips, stop: threading.Event, session,
-                   assist_alive: str) -> None:
-    """Wait for the assist, start an assisted trial, wait for model-backed commands, measure."""
+def _drive_gateway(core, args: argparse.Namespace, rt: RoundTrips, stop: threading.Event) -> None:
+    """Start an assisted trial, wait for model-backed commands, measure.
+
+    The assist answers states only during a trial, and learns of one from its start event: the
+    orchestrator starts this gateway only once its assist is up (its liveliness token, which the
+    access control shows the api, not a gateway)."""
     try:
-        # The assist answers states only during a trial, and learns of one from its start event:
-        # wait until it is up (its liveliness token), start the trial, then wait for its commands.
-        wait_until(lambda: any(r.ok is not None for r in session.liveliness().get(assist_alive, timeout=1.0)),
-                   60, "the assist service", poll_s=0.1)
         answer = core.submit("start_trial", {
             "task": "door", "person": "patient-1", "phase": "reproduction", "assist": True, "seed": 1,
             "duration_s": min(600.0, args.warmup_s + args.seconds + 30), "end_on_success": False,
@@ -401,23 +403,47 @@ def _pct(lat: np.ndarray, q: float) -> float | None:
     return round(float(np.percentile(lat, q)), 1) if lat.size else None
 
 
-def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float) -> dict:
+def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float, bus: str) -> dict:
+    from rehab.run_credentials import RunCredentials
+    from wire.keys import Keys
     from wire.network import NetworkSettings
 
-    group = ProcessGroup(run_dir / f"zenoh-{rate:g}-{n}")
+    here = run_dir / f"zenoh-{bus}-{rate:g}-{n}"
+    devices = [f"bench-{i}" for i in range(1, n + 1)]
     port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
+    if bus == "tls":
+        creds = RunCredentials(here / "pki", devices)
+        group = ProcessGroup(here, credentials=creds)
+        ep, router_args = creds.endpoint(port), creds.router_args()
+        # the model server below stands in for the learner, with its certificate
+        from wire.model_signing import read_signing_key
+
+        settings, watcher = creds.settings("learner", ep), creds.settings("api", ep)
+        signing_key = read_signing_key(creds.pki.model_signing_key)
+        gateway_env = {d: creds.env(f"gateway-{d}") for d in devices}
+    else:
+        group = ProcessGroup(here, env={"REHAB_INSECURE": "1"})
+        ep, router_args = f"tcp/127.0.0.1:{port}", []
+        settings = watcher = NetworkSettings(connect=(ep,), insecure=True)
+        signing_key = None
+        gateway_env = {d: {} for d in devices}
     common = ["--seconds", str(args.seconds), "--warmup-s", str(args.warmup_s), "--stream-rate-hz", f"{rate:g}"]
     try:
-        router = group.start("router", "router", "--listen", ep)
+        router = group.start("router", "router", "--listen", ep, *router_args)
         wait_until(lambda: port_open(port), 30, "the router", check=group.check)
-        with NetworkSettings(connect=(ep,)).open_session() as session:
-            served = _model_server(session)
+        with settings.open_session() as session:
+            served = _model_server(session, signing_key)
             assists = [group.start(f"assist-{i}", "assist", "--device-id", f"bench-{i}", "--connect", ep,
                                    "--log-level", "WARNING") for i in range(1, n + 1)]  # fmt: skip
-            outs = [run_dir / f"zenoh-{rate:g}-{n}" / f"bench-{i}.json" for i in range(1, n + 1)]
+            with watcher.open_session() as watching:
+                for d in devices:
+                    token = Keys(settings.prefix, d).alive("assist", d)
+                    wait_until(lambda: any(r.ok is not None for r in watching.liveliness().get(token, timeout=1.0)),
+                               60, f"the assist of {d}", poll_s=0.1, check=group.check)  # fmt: skip
+            outs = [here / f"bench-{i}.json" for i in range(1, n + 1)]
             gateways = [group.start(f"gateway-{i}", "bench", "loop", "--role", "gateway", "--device-id",
-                                    f"bench-{i}", "--connect", ep, "--out", str(o), *common)
+                                    f"bench-{i}", "--connect", ep, "--out", str(o), *common,
+                                    env=gateway_env[f"bench-{i}"])
                         for i, o in enumerate(outs, 1)]  # fmt: skip
             m = _measure(group, {"router": [router], "assist": assists}, outs, args.seconds + 60)
             assert len(gateways) == n and served  # kept alive (declarations) until here
@@ -447,6 +473,7 @@ def _socket_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float) ->
 
 
 def _ratios(z: dict, s: dict) -> dict:
+    """``z / s`` of the latency percentiles, the shares answered in time and the CPU per pair."""
     def ratio(a, b):
         return round(a / b, 2) if a is not None and b else None
 
@@ -460,13 +487,16 @@ def _orchestrate(args: argparse.Namespace) -> int:
     try:
         pairs = [int(p) for p in str(args.pairs).split(",") if p.strip()]
         rates = [float(r) for r in str(args.stream_rate_hz).split(",") if r.strip()]
+        buses = [b.strip() for b in str(args.bus).split(",") if b.strip()]
+        if not buses or any(b not in ("tls", "tcp") for b in buses):
+            raise ValueError
         if not pairs or any(p < 1 or p > 16 for p in pairs) or not 1 <= args.seconds <= 600 \
                 or not rates or any(r <= 0 or r > RATE_HZ or RATE_HZ % r for r in rates):  # fmt: skip
             raise ValueError
     except ValueError:
         print(f"rehab bench loop: --pairs {args.pairs!r} must be integers in 1..16, --seconds in "
               f"[1, 600] (got {args.seconds}), --stream-rate-hz divisors of 1000 "
-              f"(got {args.stream_rate_hz!r})", file=sys.stderr)  # fmt: skip
+              f"(got {args.stream_rate_hz!r}), --bus a list of tls,tcp (got {args.bus!r})", file=sys.stderr)  # fmt: skip
         return 2
     run_dir = Path(tempfile.mkdtemp(prefix="rehab-bench-loop-"))
     report = {"benchmark": "state->command round trip, 1 kHz device loop, measured at the gateway",
@@ -475,10 +505,13 @@ def _orchestrate(args: argparse.Namespace) -> int:
     try:
         for rate in rates:
             for n in pairs:
-                z = _zenoh_run(run_dir, n, args, rate)
+                z = {bus: _zenoh_run(run_dir, n, args, rate, bus) for bus in buses}
                 s = _socket_run(run_dir, n, args, rate)
-                report["runs"].append({"stream_rate_hz": rate, "pairs": n, "zenoh": z, "socket": s,
-                                       "zenoh_vs_socket": _ratios(z, s)})  # fmt: skip
+                entry = {"stream_rate_hz": rate, "pairs": n, "zenoh": z, "socket": s,
+                         "zenoh_vs_socket": {bus: _ratios(z[bus], s) for bus in buses}}
+                if "tls" in z and "tcp" in z:
+                    entry["tls_vs_tcp"] = _ratios(z["tls"], z["tcp"])
+                report["runs"].append(entry)
     except (TimeoutError, ServiceDied) as exc:
         report["error"] = str(exc)
     report["host"]["loadavg_end"] = list(os.getloadavg())

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     # every 0.5 ms (default 5 ms) so a model being prepared never delays a command past its hold.
     sys.setswitchinterval(0.0005)
     try:
-        network = NetworkSettings.from_args(args)
+        network = NetworkSettings.from_args(args).require_secure()
         verifier = model_verifier(args, network)
     except InvalidSettingsError as exc:
         print(f"rehab assist: {exc}", file=sys.stderr)

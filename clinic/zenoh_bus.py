@@ -129,7 +129,7 @@ class ZenohBus:
         """A bus on a new session from the network flags (``wire.network.add_network_arguments``)."""
         from wire.network import NetworkSettings
 
-        settings = NetworkSettings.from_args(args)
+        settings = NetworkSettings.from_args(args).require_secure()
         return cls(settings.open_session(), settings.prefix, timeout_s=timeout_s, owns_session=True)
 
     # ---------------------------------------------------------------- lifecycle

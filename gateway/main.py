@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     from gateway.service import GatewayService
 
     try:
-        settings = NetworkSettings.from_args(args)
+        settings = NetworkSettings.from_args(args).require_secure()
         validate_id(args.device_id, "device_id")
         keys = Keys(settings.prefix, args.device_id)
         cleanups: list = []

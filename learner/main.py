@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s learner %(levelname)s %(message)s")
     try:
-        network = NetworkSettings.from_args(args)
+        network = NetworkSettings.from_args(args).require_secure()
         signing_key = model_signing_key(args)
     except InvalidSettingsError as exc:
         print(f"rehab learner: {exc}", file=sys.stderr)

@@ -58,6 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<timestamp>)")
     parser.add_argument("--tasks", default="door,cake", help="comma-separated subset of door,cake")
     parser.add_argument("--seed", type=int, default=1, help="base seed of the simulated people")
+    parser.add_argument("--insecure", action="store_true",
+                        help="run the bus on plain TCP without TLS or access control (warns); by "
+                             "default a throwaway clinic CA in the run folder secures every link")
 
 
 class Progress:
@@ -208,11 +211,15 @@ def _admin_token(db: Path, log_dir: Path) -> str:
 
 
 def start_topology(group: ProcessGroup, run_dir: Path, plans: list[TaskPlan], min_demos: int) -> tuple[str, str]:
-    """Router, one gateway + assist per task, learner, API; returns (api url, admin token)."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    """Router, one gateway + assist per task, learner, API; returns (api url, admin token).
+
+    With the group's credentials every link is mTLS and the router enforces the access control;
+    without them (``--insecure``) it is plain TCP."""
+    creds = group.credentials
+    endpoint = creds.endpoint(free_port()) if creds is not None else f"tcp/127.0.0.1:{free_port()}"
     api_port = free_port()
     db = run_dir / "clinic.sqlite3"
-    group.start("router", "router", "--listen", endpoint)
+    group.start("router", "router", "--listen", endpoint, *(creds.router_args() if creds else ()))
     for plan in plans:
         device = f"hd2-{plan.task}"
         group.start(f"gateway-{plan.task}", "gateway", "--device", "sim", "--device-id", device, "--task", plan.task,
@@ -248,7 +255,13 @@ def run(args: argparse.Namespace) -> int:
     run_dir = args.out or Path("runs") / started_at.strftime("%Y%m%d-%H%M%S")
     run_dir.mkdir(parents=True, exist_ok=True)
     print(f"rehab demo ({variant}): run folder {run_dir}", flush=True)
-    group = ProcessGroup(run_dir / "logs")
+    if args.insecure:
+        credentials, env = None, {"REHAB_INSECURE": "1"}
+    else:
+        from rehab.run_credentials import RunCredentials
+
+        credentials, env = RunCredentials(run_dir / "pki", [f"hd2-{p.task}" for p in plans]), None
+    group = ProcessGroup(run_dir / "logs", env=env, credentials=credentials)
     progress = Progress(plans)
     experiments = [Experiment(p, f"hd2-{p.task}", args.seed + i) for i, p in enumerate(plans)]
     failures: list[str] = []
@@ -256,7 +269,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         progress.say(plans[0].task, "starting router, gateways, assist services, learner and REST service")
         url, token = start_topology(group, run_dir, plans, min(p.demonstrations for p in plans))
-        progress.say(plans[0].task, f"all services up; REST at {url}")
+        bus = "plain TCP (--insecure)" if credentials is None else f"mTLS + access control, CA in {credentials.directory}"
+        progress.say(plans[0].task, f"all services up; REST at {url}; bus: {bus}")
 
         def drive(exp: Experiment) -> None:
             client = ClinicClient(url, token)
@@ -290,7 +304,10 @@ def run(args: argparse.Namespace) -> int:
         codes = group.stop_all()
     for proc in dead:
         failures.append(proc.describe_exit())
-    report = build_report(experiments, run_dir, variant, started_at, time.monotonic() - t0, failures)
+    bus = {"secure": credentials is not None, "transport": "tls" if credentials is not None else "tcp",
+           "access_control": credentials is not None,
+           "ca": str(credentials.directory) if credentials is not None else None}
+    report = build_report(experiments, run_dir, variant, started_at, time.monotonic() - t0, failures, bus)
     print_summary(report)
     print(f"\nrun folder: {run_dir} (report.json, summary.md, figures, logs/); services stopped: {codes}")
     if failures:
@@ -300,7 +317,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def build_report(experiments: list[Experiment], run_dir: Path, variant: str, started_at, elapsed_s: float,
-                 failures: list[str]) -> dict:
+                 failures: list[str], bus: dict | None = None) -> dict:
     tasks = {}
     for exp in experiments:
         entries = [e for e, _ in exp.trials]
@@ -325,7 +342,7 @@ def build_report(experiments: list[Experiment], run_dir: Path, variant: str, sta
             "figures": figures, "notes": exp.notes,
         }
     report = {"variant": variant, "started_at": started_at.isoformat(), "elapsed_s": elapsed_s,
-              "failures": failures, "tasks": tasks}
+              "failures": failures, "bus": bus or {}, "tasks": tasks}
     write_report(report, run_dir)
     return report
 

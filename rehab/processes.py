@@ -110,9 +110,12 @@ class ProcessGroup:
     """A set of service processes started in order and stopped in reverse."""
 
     def __init__(self, log_dir: str | Path, env: dict[str, str] | None = None,
-                 cwd: str | Path | None = None):
+                 cwd: str | Path | None = None, credentials=None):
+        """``credentials`` (a :class:`rehab.run_credentials.RunCredentials`) gives each service
+        the certificate of its identity (``REHAB_TLS_*``), so the group runs the secure bus."""
         self.log_dir = Path(log_dir)
         self.cwd = cwd
+        self.credentials = credentials
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
         self.services: dict[str, ServiceProcess] = {}
@@ -126,10 +129,11 @@ class ProcessGroup:
         if name in self.services and self.services[name].alive:
             raise RuntimeError(f"service {name!r} is already running")
         argv = [sys.executable, "-m", "rehab.cli", *job_args]
+        tls = self.credentials.env_for(job_args) if self.credentials is not None else {}
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "ab")
         popen = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 env={**self.env, **(env or {})}, cwd=self.cwd, start_new_session=True)
+                                 env={**self.env, **tls, **(env or {})}, cwd=self.cwd, start_new_session=True)
         log.close()
         proc = ServiceProcess(name, argv, log_path, popen)
         self.services[name] = proc

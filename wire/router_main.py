@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``rehab router``."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(levelname)s %(message)s")
     try:
-        settings = NetworkSettings.from_args(args, default_mode="router")
+        settings = NetworkSettings.from_args(args, default_mode="router").require_secure()
         devices = acl_devices(args)
         access_control = access_control_for(settings, devices)
     except InvalidSettingsError as exc:

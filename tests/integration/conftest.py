@@ -5,13 +5,20 @@ Processes are started, watched and stopped by :mod:`rehab.processes` (the same s
 its log in the test's temporary directory.
 
 * ``free_port()`` — a free loopback TCP port.
-* ``router`` — a ``rehab router`` process on a free port: ``router.endpoint``
-  (``tcp/127.0.0.1:PORT``), ``router.restart()``, ``router.kill()``, ``router.start()``.
+* ``credentials`` — the session's throwaway clinic CA (:class:`rehab.run_credentials.RunCredentials`)
+  with a certificate for the router, learner, api, the gateway and assist of every device id in
+  :data:`DEVICES`, and a ``stranger``. Everything runs on the secure bus, as in a clinic.
+* ``router`` — a ``rehab router`` process on a free port with mTLS and the access control:
+  ``router.endpoint`` (``tls/127.0.0.1:PORT``), ``router.restart()``, ``router.kill()``,
+  ``router.start()``.
 * ``start_service(*argv, name=...)`` — start ``python -m rehab.cli ARGV`` connected to the
   router (``--connect`` added unless given); returns a :class:`ServiceProcess` (``.alive()``,
   ``.stop()``, ``.kill()``, ``.output()``, ``.pid``); every process is stopped at teardown
   (SIGTERM, then SIGKILL).
-* ``zsession`` — a client zenoh session on the router, closed at teardown.
+* ``zsession`` — a client zenoh session on the router as the ``api`` (it may read every device's
+  state, status, faults and session events and call device and learner control), closed at
+  teardown; ``bus_as(identity)`` — a session with another identity's certificate (e.g.
+  ``assist-hd2-t`` to publish commands), closed at teardown.
 * ``wait_for(predicate, timeout_s, interval_s, what)`` — poll until truthy (returned) or fail.
 * ``door_package(seed)`` — a door model package fitted on synthetic demonstrations.
 
@@ -29,9 +36,13 @@ import pytest
 
 from rehab.processes import ProcessGroup, free_port, port_open, wait_until
 
-__all__ = ["ROOT", "free_port", "port_open", "wait_for", "door_package", "ServiceProcess", "Router"]
+__all__ = ["ROOT", "DEVICES", "free_port", "port_open", "wait_for", "door_package", "ServiceProcess",
+           "Router", "open_as"]
 
 ROOT = Path(__file__).resolve().parents[2]
+#: Every device id an integration test runs a gateway or an assist for: the session's CA issues
+#: their certificates and the router's access control grants them (common names match exactly).
+DEVICES = ("hd2-1", "hd2-2", "hd2-t", "hd2-other", "hd2-udp", *(f"hd2-fi{i}" for i in range(1, 9)))
 T = TypeVar("T")
 
 
@@ -98,17 +109,34 @@ class ServiceProcess:
         self.stop(signal.SIGKILL)
 
 
+def open_as(credentials, identity: str, endpoint: str, timeout_s: float = 15.0):
+    """A client session of ``identity`` that has reached the router (bounded, polled: a refused
+    TLS handshake only logs, so the session's routers are checked rather than an exception)."""
+    session = credentials.settings(identity, endpoint).open_session()
+    try:
+        wait_until(lambda: session.info.routers_zid(), timeout_s, f"{identity} to reach the router",
+                   poll_s=0.02)  # fmt: skip
+    except TimeoutError:
+        session.close()
+        raise
+    return session
+
+
 class Router:
-    """A ``rehab router`` process on a fixed free port (restartable on the same port)."""
+    """A ``rehab router`` process with mTLS and the access control of the group's credentials,
+    on a fixed free port (restartable on the same port)."""
 
     def __init__(self, group: ProcessGroup) -> None:
+        if group.credentials is None:
+            raise ValueError("the router needs a ProcessGroup with credentials (the secure bus)")
         self.group = group
         self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = group.credentials.endpoint(self.port)
         self.process: ServiceProcess | None = None
 
     def start(self, timeout_s: float = 15.0) -> None:
-        self.process = ServiceProcess(self.group, ["router", "--listen", self.endpoint], "router")
+        argv = ["router", "--listen", self.endpoint, *self.group.credentials.router_args()]
+        self.process = ServiceProcess(self.group, argv, "router")
         wait_for(lambda: port_open(self.port) or not self.process.alive(), timeout_s, 0.05,
                  "the router to listen")  # fmt: skip
         assert self.process.alive(), self.process.output()
@@ -126,9 +154,16 @@ class Router:
             self.process.stop()
 
 
+@pytest.fixture(scope="session")
+def credentials(tmp_path_factory):
+    from rehab.run_credentials import RunCredentials
+
+    return RunCredentials(tmp_path_factory.mktemp("pki"), DEVICES, extra=("stranger",))
+
+
 @pytest.fixture
-def process_group(tmp_path):
-    group = ProcessGroup(tmp_path / "logs", cwd=ROOT)
+def process_group(tmp_path, credentials):
+    group = ProcessGroup(tmp_path / "logs", cwd=ROOT, credentials=credentials)
     yield group
     group.stop_all(timeout_s=5.0)
 
@@ -159,9 +194,19 @@ def start_service(router, process_group):
 
 
 @pytest.fixture
-def zsession(router):
-    from wire.network import NetworkSettings
+def bus_as(router, credentials):
+    opened: list = []
 
-    session = NetworkSettings(connect=(router.endpoint,)).open_session()
-    yield session
-    session.close()
+    def make(identity: str):
+        session = open_as(credentials, identity, router.endpoint)
+        opened.append(session)
+        return session
+
+    yield make
+    for session in opened:
+        session.close()
+
+
+@pytest.fixture
+def zsession(bus_as):
+    return bus_as("api")

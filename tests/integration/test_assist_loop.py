@@ -27,13 +27,12 @@ import pytest
 from gateway.loop import DeadlineSchedule
 from gateway.safety import SafetyLimits
 from rehab.processes import ProcessGroup
-from tests.integration.conftest import ROOT, Router, ServiceProcess, door_package, wait_for
+from tests.integration.conftest import ROOT, Router, ServiceProcess, door_package, open_as, wait_for
 from wire import (
     CommandFlags, DecodeCounters, DeviceStatus, ForceCommand, Keys, ModelAnnouncement, ModelBlob,
     ServiceStatus, StateBatch, StateFlags, encode,
 )  # fmt: skip
 from wire import qos
-from wire.network import NetworkSettings
 from wire.rpc import call, make_request
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
@@ -55,7 +54,9 @@ class Probe:
     (``n_states()``) is an index into them.
     """
 
-    def __init__(self, session, keys: Keys = KEYS):
+    def __init__(self, session, command_session, keys: Keys = KEYS):
+        """``session`` reads as the api (state, statuses); ``command_session`` holds the gateway's
+        certificate, the one identity the router lets receive the device's commands."""
         self.lock = threading.Lock()
         self._raw_states: list[bytes] = []
         self._raw_commands: list[tuple[int, bytes]] = []
@@ -71,7 +72,7 @@ class Probe:
         self.counters = DecodeCounters()
         self.subs = [
             session.declare_subscriber(keys.state, self._on_state),
-            session.declare_subscriber(keys.command, self._on_command),
+            command_session.declare_subscriber(keys.command, self._on_command),
             session.declare_subscriber(keys.status, self._on_device_status),
             session.declare_subscriber(keys.assist_status, self._on_assist_status),
         ]
@@ -200,6 +201,13 @@ class Topology:
     assist: ServiceProcess
     data_dir: object
     packages: list
+    sessions: dict
+
+    def as_(self, identity: str):
+        """A session with ``identity``'s certificate (one per identity, closed with the module)."""
+        if identity not in self.sessions:
+            self.sessions[identity] = open_as(self.group.credentials, identity, self.router.endpoint)
+        return self.sessions[identity]
 
     def start_assist(self) -> None:
         self.assist = ServiceProcess(self.group, ["assist", "--device-id", DEVICE, "--connect",
@@ -235,7 +243,7 @@ def start_assisted_trial(topo: Topology, duration_s: float = 30.0) -> int:
 
 
 @pytest.fixture(scope="module")
-def topo(tmp_path_factory):
+def topo(tmp_path_factory, credentials):
     from learner.registry import ModelRegistry
 
     tmp = tmp_path_factory.mktemp("assist-loop")
@@ -245,28 +253,30 @@ def topo(tmp_path_factory):
     v1 = registry.add(packages[0], metadata=packages[0].metadata)
     registry.promote("door", v1.version_id)
 
-    group = ProcessGroup(tmp / "logs", cwd=ROOT)
+    group = ProcessGroup(tmp / "logs", cwd=ROOT, credentials=credentials)
     router = Router(group)
-    session = None
+    sessions: dict = {}
     try:
         router.start()
-        session = NetworkSettings(connect=(router.endpoint,)).open_session()
-        probe = Probe(session)
+        session = sessions["api"] = open_as(credentials, "api", router.endpoint)
+        sessions[f"gateway-{DEVICE}"] = open_as(credentials, f"gateway-{DEVICE}", router.endpoint)
+        probe = Probe(session, sessions[f"gateway-{DEVICE}"])
         ep = router.endpoint
         learner = ServiceProcess(group, ["learner", "--data", str(data_dir), "--connect", ep], "learner")
         gateway = ServiceProcess(group, ["gateway", "--device", "sim", "--device-id", DEVICE, "--task", "door",
                                          "--connect", ep], "gateway")  # fmt: skip
         wait_for(lambda: list(session.liveliness().get(KEYS.alive("learner", "learner-1"), timeout=1.0))
                  or not learner.alive(), 60, 0.1, "the learner's liveliness token")  # fmt: skip
-        topology = Topology(group, router, session, probe, gateway, learner, None, data_dir, packages)  # type: ignore[arg-type]
+        topology = Topology(group, router, session, probe, gateway, learner, None, data_dir, packages,  # type: ignore[arg-type]
+                            sessions)
         topology.start_assist()
         wait_for(lambda: probe.n_states() > 200 or not gateway.alive(), 60, 0.05, "gateway states")
         topology.ensure_assist()
         topology.check_alive()
         yield topology
     finally:
-        if session is not None:
-            session.close()
+        for s in sessions.values():
+            s.close()
         group.stop_all(timeout_s=5.0)
 
 
@@ -378,9 +388,14 @@ def test_garbage_on_every_assist_key_is_counted_and_harmless(topo):
         msgpack.packb({"v": 1, "k": "control_request", "seq": -1, "stamp_ns": 0, "op": 3, "params": {}}),
     ]
     perf_key = f"{KEYS.assist_status}/performance"
+    # Each from the identity the router lets put there (anyone else's is dropped by the ACL:
+    # test_secure_bus.py): garbage from a buggy gateway or learner.
+    as_gateway, as_learner = topo.as_(f"gateway-{DEVICE}"), topo.as_("learner")
     for payload in junk:
-        for key in (KEYS.state, KEYS.session, KEYS.model_current("door"), "rehab/models/nonesuch/current"):
-            session.put(key, payload)
+        for key in (KEYS.state, KEYS.session):
+            as_gateway.put(key, payload)
+        for key in (KEYS.model_current("door"), "rehab/models/nonesuch/current"):
+            as_learner.put(key, payload)
         if payload:  # an empty payload is a valid performance query (it takes none)
             list(session.get(perf_key, payload=payload, timeout=2.0))
     list(session.get(f"{perf_key}?trial_id=abc", timeout=2.0))
@@ -488,9 +503,10 @@ def test_new_model_version_swaps_between_cycles_and_a_bad_one_is_refused(topo):
                          content_type="application/x-rehab-gmm+msgpack", body=b"\x93not a package")
         query.reply(bad_key, encode(blob))
 
-    queryable = session.declare_queryable(bad_key, serve_bad)
+    as_learner = topo.as_("learner")  # a learner gone wrong: the only identity that may announce
+    queryable = as_learner.declare_queryable(bad_key, serve_bad)
     try:
-        pub = qos.declare_publisher(session, KEYS.model_current("door"), "models")
+        pub = qos.declare_publisher(as_learner, KEYS.model_current("door"), "models")
         pub.put(encode(ModelAnnouncement(seq=99, stamp_ns=time.time_ns(), task="door", model_id=bad_id,
                                          version=3, size_bytes=15, n_components=1, created_at=time.time(),
                                          key=bad_key)))  # fmt: skip

@@ -18,7 +18,7 @@ import pytest
 
 from rehab.processes import ProcessGroup, ServiceDied, free_port, wait_until
 from wire import Keys, ModelAnnouncement, ServiceStatus, decode
-from wire.network import NetworkSettings
+from tests.integration.conftest import open_as
 from wire.rpc import call
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(300)]
@@ -32,22 +32,24 @@ ASSIST_MEASURES = ("force_rmse_n", "in_band_fraction", "patient_force_rmse_n",
 class System:
     """The running processes, an API client with the admin token, and a zenoh session to watch."""
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, credentials) -> None:
         self.root = root
-        self.group = ProcessGroup(root / "logs")
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.credentials = credentials
+        self.group = ProcessGroup(root / "logs", credentials=credentials)
+        self.endpoint = credentials.endpoint(free_port())
         self.data = root / "learner-data"
         self.db = root / "clinic.sqlite3"
         self.api_port = free_port()
         self.client: httpx.Client | None = None
         self.session = None
+        self.as_assist = None
         self.announcements: list[ModelAnnouncement] = []
         self.assist_models: dict = {}
         self._subs: list = []
 
     def start(self) -> None:
         g, ep = self.group, self.endpoint
-        g.start("router", "router", "--listen", ep)
+        g.start("router", "router", "--listen", ep, *self.credentials.router_args())
         g.start("gateway", "gateway", "--device", "sim", "--device-id", DEVICE, "--connect", ep)
         self.start_learner()
         g.start("assist", "assist", "--device-id", DEVICE, "--connect", ep)
@@ -57,9 +59,11 @@ class System:
         g.start("api", "api", "--port", str(self.api_port), "--db", str(self.db), "--connect", ep)
         self.client = httpx.Client(base_url=f"http://127.0.0.1:{self.api_port}", timeout=15.0,
                                    headers={"Authorization": f"Bearer {token}"})
-        self.session = NetworkSettings(connect=(ep,)).open_session()
+        self.session = open_as(self.credentials, "api", ep, 60.0)
+        # Model announcements reach the assist (and whoever the router lets subscribe: not the api).
+        self.as_assist = open_as(self.credentials, f"assist-{DEVICE}", ep, 60.0)
         self._subs = [
-            self.session.declare_subscriber("rehab/models/*/current", self._on_announcement),
+            self.as_assist.declare_subscriber("rehab/models/*/current", self._on_announcement),
             self.session.declare_subscriber(KEYS.assist_status, self._on_assist_status),
         ]
         wait_until(lambda: self.client.get("/health").status_code == 200, 60, "the API",
@@ -120,14 +124,16 @@ class System:
             sub.undeclare()
         if self.session is not None:
             self.session.close()
+        if self.as_assist is not None:
+            self.as_assist.close()
         if self.client is not None:
             self.client.close()
         self.group.stop_all()
 
 
 @pytest.fixture(scope="module")
-def system(tmp_path_factory):
-    s = System(tmp_path_factory.mktemp("clinic-flow"))
+def system(tmp_path_factory, credentials):
+    s = System(tmp_path_factory.mktemp("clinic-flow"), credentials)
     try:
         s.start()
         s.post("/therapists", {"therapist_id": "T-001"})

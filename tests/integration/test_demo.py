@@ -40,6 +40,9 @@ def test_report_shape(report):
             assert (out / figure).stat().st_size > 10_000
     assert (out / "summary.md").read_text().count("| patient-1 |") >= 2
     assert "=== summary ===" in stdout
+    # the default path is the clinic's: mTLS on every link and the router's access control
+    assert body["bus"] == {"secure": True, "transport": "tls", "access_control": True,
+                           "ca": str(out / "pki")}
 
 
 @pytest.mark.parametrize("task", ["door", "cake"])

@@ -129,11 +129,11 @@ class Answerer:
         self.sub.undeclare()
 
 
-def test_watchdog_zeroes_assist_within_20_ms_of_last_command(gateway, zsession):
+def test_watchdog_zeroes_assist_within_20_ms_of_last_command(gateway, zsession, bus_as):
     proc, listener = gateway
     start_trial(zsession)
     # answer each state with a constant assist for ~0.5 s (a stand-in for the assist service)
-    answerer = Answerer(zsession, (2.0, 0.0, 0.0))
+    answerer = Answerer(bus_as(f"assist-{KEYS.device_id}"), (2.0, 0.0, 0.0))
     start_index = len(listener.states)
     wait_for(lambda: (s := listener.last_state()) and s.assist_force_n[0] > 1.9, 10,
              what="assist applied")  # fmt: skip
@@ -165,16 +165,21 @@ def test_watchdog_zeroes_assist_within_20_ms_of_last_command(gateway, zsession):
     ("another task's", {"task": "cake"}),
     ("a second sender's", {}),
 ])  # fmt: skip
-def test_a_stranger_s_command_never_moves_the_device(gateway, zsession, who, overrides):
-    """While the assist answers with 1 N, a second publisher asks for 12 N on the same key."""
+def test_a_stranger_s_command_never_moves_the_device(gateway, zsession, bus_as, who, overrides):
+    """While the assist answers with 1 N, a second publisher asks for 12 N on the same key.
+
+    Both hold the assist's own certificate (the router's ACL keeps everyone else off the command
+    key: test_secure_bus.py): this is the gateway's own guard behind it — a buggy or duplicated
+    assist, or a stolen key, still cannot add force the device's checks refuse."""
     proc, listener = gateway
     start_trial(zsession)
-    assist = Answerer(zsession, (1.0, 0.0, 0.0), sender=1)
+    as_assist = bus_as(f"assist-{KEYS.device_id}")
+    assist = Answerer(as_assist, (1.0, 0.0, 0.0), sender=1)
     wait_for(lambda: (s := listener.last_state()) and s.assist_force_n[0] > 0.99, 10,
              what="the assist's 1 N applied")  # fmt: skip
     start_index = len(listener.states)
     # a stranger who knows the protocol: sequence numbers far ahead of the assist's
-    stranger = Answerer(zsession, (12.0, 0.0, 0.0), sender=2, seq0=10**9, **overrides)
+    stranger = Answerer(as_assist, (12.0, 0.0, 0.0), sender=2, seq0=10**9, **overrides)
     wait_for(lambda: stranger.seq > 300, 10, what="300 commands from the stranger")
     stranger.stop()
     assist.stop()
@@ -216,8 +221,11 @@ def test_every_control_op_with_bad_params_gets_an_error_and_the_loop_runs_on(gat
     assert start_trial(zsession, duration_s=0.3)["trial_id"] >= 1  # and the loop still serves
 
 
-def test_garbage_on_every_key_is_counted_and_harmless(gateway, zsession):
+def test_garbage_on_every_key_is_counted_and_harmless(gateway, zsession, bus_as):
+    """Garbage from peers that may reach the gateway (its assist's command key, the api's
+    control queries, the learner's record queries): counted, answered, harmless."""
     proc, listener = gateway
+    as_assist, as_learner = bus_as(f"assist-{KEYS.device_id}"), bus_as("learner")
     junk = [b"", b"\xc1\xc1garbage", b"\x00" * 5000, msgpack.packb([1, "command", 1]),
             msgpack.packb([1, "state", 1, 2, 3, [0.0] * 3, 0, 0]),
             msgpack.packb([1, "command", 1, 2, 3, [float("nan"), 0.0, 0.0], 0, 0]),
@@ -225,10 +233,10 @@ def test_garbage_on_every_key_is_counted_and_harmless(gateway, zsession):
             msgpack.packb([1, "command", 1, 2, 3, ["x", True, 0.0], 0, 0]),
             msgpack.packb({"v": 1, "k": "control_request"})]  # fmt: skip
     for payload in junk:
-        for key in (KEYS.command, KEYS.state, KEYS.session, KEYS.status, KEYS.fault):
-            zsession.put(key, payload)
-        for key in (KEYS.control, KEYS.trial(1), KEYS.trial(999)):
-            list(zsession.get(key, payload=payload, timeout=2.0))
+        as_assist.put(KEYS.command, payload)
+        list(zsession.get(KEYS.control, payload=payload, timeout=2.0))
+        for key in (KEYS.trial(1), KEYS.trial(999)):
+            list(as_learner.get(key, payload=payload, timeout=2.0))
     status = wait_for(lambda: listener.status and listener.status[-1].commands_invalid
                       >= len(junk) - 1 and listener.status[-1], 10,
                       what="rejections counted")  # fmt: skip
@@ -272,10 +280,11 @@ def test_estop_latches_until_rearm(gateway, zsession):
              what="estop cleared")  # fmt: skip
 
 
-def test_trial_lifecycle_and_device_record(gateway, zsession):
+def test_trial_lifecycle_and_device_record(gateway, zsession, bus_as):
     from wire import TrialRecord
 
     proc, listener = gateway
+    as_learner = bus_as("learner")  # the learner repairs recordings from the device's record
     reply = start_trial(zsession, duration_s=0.5, assist=False, phase="demonstration",
                         person="therapist")  # fmt: skip
     trial_id = reply["trial_id"]
@@ -285,12 +294,12 @@ def test_trial_lifecycle_and_device_record(gateway, zsession):
     started = [e for e in listener.events if e.event == "trial_started" and e.trial_id == trial_id]
     assert started and started[0].person == "therapist" and started[0].task == "door"
     assert ended[0].metrics["end_reason"] == "timeout" and "completed" in ended[0].metrics
-    record = call(zsession, KEYS.trial(trial_id), "get", {}, 5.0, payload_type=TrialRecord)
+    record = call(as_learner, KEYS.trial(trial_id), "get", {}, 5.0, payload_type=TrialRecord)
     rows = record.rows()
     assert record.complete and 450 <= record.n_rows <= 520 and record.dropped_rows == 0
     seq = rows[:, record.columns.index("seq")]
     assert (seq[1:] - seq[:-1] == 1).all()
     with pytest.raises(RemoteError):
-        call(zsession, KEYS.trial(9999), "get", {}, 5.0, payload_type=TrialRecord)
+        call(as_learner, KEYS.trial(9999), "get", {}, 5.0, payload_type=TrialRecord)
     with pytest.raises(RemoteError, match="unknown start_trial parameter"):
         start_trial(zsession, colour="red")

@@ -9,19 +9,14 @@ role of a device this router does not serve). Loopback only, multicast scouting 
 "nothing arrived" is checked while a legitimate sender's traffic, interleaved with the
 intruder's, does arrive (the positive control), never after a bare sleep.
 
-Also the real gateway process through the ACL'd router, and (``test_cost_of_tls_and_acl``,
-printed, never asserted) the latency of a 1 kHz put/echo round trip plain vs TLS+ACL::
-
-    .venv/bin/python -m pytest -q -s -p no:cacheprovider tests/integration/test_secure_bus.py -k cost
-    .venv/bin/python -m tests.integration.test_secure_bus    # the same measurement as JSON
+Also the real gateway process through the ACL'd router. What TLS + ACL cost is measured, not
+asserted, by ``rehab bench loop --bus tls,tcp`` (both ways in the same run, real services).
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-import statistics
-import struct
 import threading
 import time
 from datetime import datetime, timedelta, timezone
@@ -30,7 +25,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from rehab.processes import ProcessGroup, cpu_seconds, free_port, wait_until
+from rehab.processes import ProcessGroup, free_port
 from tests.integration.conftest import ROOT, ServiceProcess, door_package, wait_for
 from wire import encode_command, qos
 from wire.keys import Keys
@@ -481,114 +476,3 @@ def test_gateway_assist_and_learner_work_through_the_acl(bus, clients, tmp_path)
     finally:
         for proc in reversed(procs):
             proc.stop()
-
-
-# -- what TLS + ACL cost (printed, never asserted) ---------------------------------------
-def _round_trips(endpoint: str, tls_a, tls_b, n: int, rate_hz: float = 1000.0) -> list[float]:
-    """``n`` put/echo round trips at ``rate_hz`` between two clients via the router (µs)."""
-    settings_a = NetworkSettings(connect=(endpoint,), tls=tls_a)
-    settings_b = NetworkSettings(connect=(endpoint,), tls=tls_b)
-    a, b = settings_a.open_session(), settings_b.open_session()
-    try:
-        wait_until(lambda: a.info.routers_zid() and b.info.routers_zid(), 10.0, "both clients")
-        to_b = a.declare_publisher(KEYS.command, **qos.COMMAND.kwargs())  # assist -> gateway
-        to_a = b.declare_publisher(KEYS.state, **qos.STATE.kwargs())  # gateway -> assist
-        b.declare_subscriber(KEYS.command, zenoh.handlers.Callback(
-            lambda s: to_a.put(s.payload.to_bytes()), indirect=False))  # fmt: skip
-        rtts: list[float] = []
-
-        warmed = threading.Event()
-
-        def on_echo(sample):
-            raw = sample.payload.to_bytes()
-            if len(raw) == 8:  # a warm-up probe
-                warmed.set()
-                return
-            rtts.append((time.perf_counter() - struct.unpack("<d", raw[:8])[0]) * 1e6)
-
-        a.declare_subscriber(KEYS.state, zenoh.handlers.Callback(on_echo, indirect=False))
-        wait_until(lambda: to_b.put(struct.pack("<d", time.perf_counter())) or warmed.is_set(), 10.0,
-                   "the echo")  # fmt: skip
-        period = 1.0 / rate_hz
-        next_t = time.perf_counter()
-        for _ in range(n):
-            next_t += period
-            while (delay := next_t - time.perf_counter()) > 0:
-                time.sleep(delay)
-            to_b.put(struct.pack("<d", time.perf_counter()) + b"\0" * 56)  # ~a state message
-        # the 1 kHz path is best effort (DROP): wait for the echoes still in flight, not for all
-        last, quiet_since = -1, time.monotonic()
-        while len(rtts) < n and time.monotonic() - quiet_since < 1.0:
-            if len(rtts) != last:
-                last, quiet_since = len(rtts), time.monotonic()
-            time.sleep(0.02)
-        return list(rtts)
-    finally:
-        a.close()
-        b.close()
-
-
-def _pct(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
-
-
-def measure_cost(base: Path, n: int = 3000, blocks: int = 3) -> dict:
-    """Plain TCP router vs TLS+ACL router, same run, alternating blocks of ``n`` round trips."""
-    pki = throwaway_pki(base / "pki", ["router", "gateway-hd2-1", "assist-hd2-1"])
-    group = ProcessGroup(base / "logs", cwd=ROOT)
-    try:
-        plain = SecureRouter(group, None)
-        secure = SecureRouter(group, pki)
-        results: dict[str, list[float]] = {"plain_tcp": [], "tls_acl": []}
-        sent: dict[str, int] = {"plain_tcp": 0, "tls_acl": 0}
-        per_block: dict[str, list] = {"plain_tcp": [], "tls_acl": []}
-        router_cpu: dict[str, float] = {"plain_tcp": 0.0, "tls_acl": 0.0}
-        setup: dict[str, list[float]] = {"plain_tcp": [], "tls_acl": []}
-        for _ in range(blocks):
-            for name, router, tls_a, tls_b in (
-                    ("plain_tcp", plain, None, None),
-                    ("tls_acl", secure, pki.tls("assist-hd2-1"), pki.tls("gateway-hd2-1"))):  # fmt: skip
-                t0 = time.perf_counter()
-                s = NetworkSettings(connect=(router.endpoint,), tls=tls_a).open_session()
-                wait_until(lambda: s.info.routers_zid(), 10.0, "connect")
-                setup[name].append((time.perf_counter() - t0) * 1e3)
-                s.close()
-                cpu0 = cpu_seconds(router.process.pid)
-                block = _round_trips(router.endpoint, tls_a, tls_b, n)
-                router_cpu[name] += cpu_seconds(router.process.pid) - cpu0
-                results[name] += block
-                sent[name] += n
-                per_block[name].append(f"{_pct(block, 0.5):.0f}/{_pct(block, 0.99):.0f}" if block else "-")
-    finally:
-        group.stop_all(timeout_s=5.0)
-    out: dict = {"rate_hz": 1000, "round_trips_each": n * blocks, "payload_bytes": 64}
-    for name, rtts in results.items():
-        out[name] = {"p50_us": round(_pct(rtts, 0.50), 1), "p99_us": round(_pct(rtts, 0.99), 1),
-                     "mean_us": round(statistics.fmean(rtts), 1), "n": len(rtts),
-                     "lost": round(1 - len(rtts) / sent[name], 4),
-                     "within_1ms": round(sum(r < 1000 for r in rtts) / len(rtts), 4),
-                     "connect_ms": round(statistics.median(setup[name]), 1),
-                     "blocks_p50_p99_us": per_block[name],
-                     # two messages per round trip pass the router
-                     "router_cpu_us_per_msg": round(router_cpu[name] / (2 * sent[name]) * 1e6, 1)}  # fmt: skip
-    out["ratio_p50"] = round(out["tls_acl"]["p50_us"] / out["plain_tcp"]["p50_us"], 2)
-    out["ratio_p99"] = round(out["tls_acl"]["p99_us"] / out["plain_tcp"]["p99_us"], 2)
-    return out
-
-
-@pytest.mark.slow
-def test_cost_of_tls_and_acl(tmp_path):
-    figures = measure_cost(tmp_path, n=2000, blocks=2)
-    print("\nTLS+ACL vs plain TCP, 1 kHz put/echo via the router:", json.dumps(figures, indent=2))
-    assert figures["plain_tcp"]["n"] > 0 and figures["tls_acl"]["n"] > 0  # it ran; no time asserted
-
-
-if __name__ == "__main__":
-    import sys
-    import tempfile
-
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 3000
-    blocks = int(sys.argv[2]) if len(sys.argv) > 2 else 3
-    with tempfile.TemporaryDirectory() as tmp:
-        print(json.dumps(measure_cost(Path(tmp), n=n, blocks=blocks), indent=2))
