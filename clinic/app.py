@@ -33,6 +33,8 @@ Session control of the learning-from-demonstration rehabilitation robot, for cli
   reproducing → completed`, and `aborted` from any non-terminal state. Refused transitions
   answer **409** with the reason. `allowed_actions` on a session lists what it accepts now.
 * **Auth**: `Authorization: Bearer <token>`; roles `admin`, `therapist`, `integration`, `viewer`.
+  Tokens expire (default 12 h, one clinical shift; `lifetime_s` when created); an admin rotates
+  (POST /tokens/{id}/rotate) or revokes them. Expired and revoked tokens get **401**.
   Every state-changing call is written to the audit log (GET /audit, admin only), refused ones
   included.
 * **Safety**: POST /devices/{id}/protective-stop is a *software* protective stop. The robot's

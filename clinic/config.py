@@ -9,6 +9,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
+from clinic.security import MAX_TOKEN_LIFETIME_S, MIN_TOKEN_LIFETIME_S
+
 __all__ = ["Settings", "SettingsError", "ENV_PREFIX"]
 
 ENV_PREFIX = "REHAB_API_"
@@ -36,6 +38,9 @@ class Settings:
     telemetry_rate_hz: float = 50.0
     #: Longest a single bus call may take before the request fails with 503.
     bus_timeout_s: float = 5.0
+    #: Lifetime of a token when its creator names none: one clinical shift (see
+    #: :data:`clinic.security.DEFAULT_TOKEN_LIFETIME_S`).
+    token_lifetime_h: float = 12.0
     log_level: str = "info"
 
     def validated(self) -> "Settings":
@@ -62,6 +67,10 @@ class Settings:
             raise SettingsError(f"telemetry_rate_hz must be in 1..200; got {self.telemetry_rate_hz}")
         if not 0.1 <= self.bus_timeout_s <= 120.0:
             raise SettingsError(f"bus_timeout_s must be in 0.1..120; got {self.bus_timeout_s}")
+        lifetime_s = self.token_lifetime_h * 3600.0
+        if not MIN_TOKEN_LIFETIME_S <= lifetime_s <= MAX_TOKEN_LIFETIME_S:
+            raise SettingsError(f"token_lifetime_h must be in {MIN_TOKEN_LIFETIME_S / 3600:g}.."
+                                f"{MAX_TOKEN_LIFETIME_S / 3600:g}; got {self.token_lifetime_h}")
         if self.log_level not in {"critical", "error", "warning", "info", "debug"}:
             raise SettingsError(f"log_level must be one of critical/error/warning/info/debug; "
                                 f"got {self.log_level!r}")

@@ -113,6 +113,14 @@ MIGRATIONS: tuple[str, ...] = (
     ALTER TABLE trials ADD COLUMN controller TEXT;
     ALTER TABLE trials ADD COLUMN recording_id TEXT;
     """,
+    # 4: every token expires (those of older versions one shift after the upgrade, so an upgrade
+    # locks nobody out mid-session), and a rotated token names its successor
+    """
+    ALTER TABLE tokens ADD COLUMN expires_at TEXT;
+    ALTER TABLE tokens ADD COLUMN replaced_by TEXT;
+    UPDATE tokens SET expires_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', '+12 hours')
+        WHERE expires_at IS NULL;
+    """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 

@@ -1,7 +1,7 @@
 """``rehab api`` — run the REST session-control service (uvicorn), or create the first admin token.
 
     rehab api [--host H] [--port P] [--db PATH] [--connect tcp/127.0.0.1:7447 ...] [--fake-bus]
-    rehab api create-admin-token [--db PATH] [--label L] [--force]
+    rehab api create-admin-token [--db PATH] [--label L] [--lifetime-h H] [--force]
 
 Without ``--fake-bus`` the service talks to the devices, the learner and the assist over Zenoh
 (:class:`clinic.zenoh_bus.ZenohBus`) with the shared network flags (``--connect``, ``--mode``,
@@ -17,7 +17,7 @@ import sys
 from clinic.config import Settings, SettingsError
 from clinic.db import Database, DatabaseError
 from clinic.repositories import TokenRepo
-from clinic.security import mint_token
+from clinic.security import DEFAULT_TOKEN_LIFETIME_S, active_tokens, expiry_after, mint_token
 from clinic.service import utc_now
 from wire.errors import InvalidSettingsError
 from wire.network import add_network_arguments
@@ -42,20 +42,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--label", default="first admin", help="label of the created admin token")
     parser.add_argument("--force", action="store_true",
                         help="create an admin token even though an active one exists")
+    parser.add_argument("--lifetime-h", dest="lifetime_h", type=float,
+                        help="lifetime of created tokens, hours (env REHAB_API_TOKEN_LIFETIME_H; "
+                             "default 12, one clinical shift; at most 2160)")
     add_network_arguments(parser)
 
 
-def create_admin_token(db_path: str, label: str = "first admin", force: bool = False) -> str:
-    """Create an admin token in the database at ``db_path``; returns the token (shown once)."""
+def create_admin_token(db_path: str, label: str = "first admin", force: bool = False,
+                       lifetime_s: float = DEFAULT_TOKEN_LIFETIME_S) -> str:
+    """Create an admin token in the database at ``db_path``; returns the token (shown once).
+
+    It expires after ``lifetime_s`` like every token: once it has, running this again (no
+    ``--force`` needed) is how an admin gets back in.
+    """
     db = Database(db_path)
     db.migrate()
+    now = utc_now()
+    expires_at = expiry_after(now, lifetime_s)
     with db.transaction() as conn:
         repo = TokenRepo(conn)
-        if repo.count_active_admins() and not force:
+        if active_tokens(repo.with_role("admin"), now) and not force:
             raise SettingsError("an active admin token exists already; create further tokens with "
                                 "POST /tokens, or pass --force to recover a lost one")
         new = mint_token()
-        repo.add(new.token_id, "admin", label, new.salt, new.hash, utc_now(), "cli")
+        repo.add(new.token_id, "admin", label, new.salt, new.hash, now, "cli", expires_at)
     db.close()
     return new.token
 
@@ -79,12 +89,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = Settings.from_env(host=args.host, port=args.port, db=args.db,
                                      allow_remote=args.allow_remote,
-                                     min_demonstrations=args.min_demonstrations).validated()
+                                     min_demonstrations=args.min_demonstrations,
+                                     token_lifetime_h=args.lifetime_h).validated()
         if args.create_admin_token or args.action == "create-admin-token":
-            token = create_admin_token(settings.db, args.label, args.force)
+            token = create_admin_token(settings.db, args.label, args.force,
+                                       settings.token_lifetime_h * 3600.0)
             print(token)
-            print("Store this token now: it is not shown again (only its hash is kept).",
-                  file=sys.stderr)
+            print(f"Store this token now: it is not shown again (only its hash is kept). It "
+                  f"expires in {settings.token_lifetime_h:g} h.", file=sys.stderr)
             return 0
         import uvicorn
 

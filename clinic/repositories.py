@@ -19,10 +19,11 @@ class TokenRepo:
         self.conn = conn
 
     def add(self, token_id: str, role: str, label: str, salt: str, hash_: str, created_at: str,
-            created_by: str | None) -> None:
+            created_by: str | None, expires_at: str) -> None:
         self.conn.execute(
-            "INSERT INTO tokens (token_id, role, label, salt, hash, created_at, created_by) "
-            "VALUES (?, ?, ?, ?, ?, ?, ?)", (token_id, role, label, salt, hash_, created_at, created_by))
+            "INSERT INTO tokens (token_id, role, label, salt, hash, created_at, created_by, "
+            "expires_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            (token_id, role, label, salt, hash_, created_at, created_by, expires_at))
 
     def get(self, token_id: str) -> dict | None:
         return _row(self.conn.execute("SELECT * FROM tokens WHERE token_id = ?", (token_id,)).fetchone())
@@ -30,14 +31,17 @@ class TokenRepo:
     def list(self) -> list[dict]:
         return [dict(r) for r in self.conn.execute("SELECT * FROM tokens ORDER BY created_at, token_id")]
 
-    def revoke(self, token_id: str, at: str) -> bool:
-        cur = self.conn.execute("UPDATE tokens SET revoked_at = ? WHERE token_id = ? AND revoked_at IS NULL",
-                                (at, token_id))
-        return cur.rowcount == 1
+    def with_role(self, role: str) -> list[dict]:
+        return [dict(r) for r in self.conn.execute("SELECT * FROM tokens WHERE role = ?", (role,))]
 
-    def count_active_admins(self) -> int:
-        return self.conn.execute(
-            "SELECT COUNT(*) FROM tokens WHERE role = 'admin' AND revoked_at IS NULL").fetchone()[0]
+    def revoke(self, token_id: str, at: str, replaced_by: str | None = None) -> bool:
+        """Revoke from ``at`` on (may be later than now: a rotation's grace). A token already
+        revoked later than ``at`` (in its grace) is revoked earlier; one revoked earlier is kept."""
+        cur = self.conn.execute(
+            "UPDATE tokens SET revoked_at = ?, replaced_by = COALESCE(?, replaced_by) "
+            "WHERE token_id = ? AND (revoked_at IS NULL OR revoked_at > ?)",
+            (at, replaced_by, token_id, at))
+        return cur.rowcount == 1
 
 
 class PeopleRepo:

@@ -17,7 +17,7 @@ from clinic.bus import ClinicBus
 from clinic.config import Settings
 from clinic.db import Database
 from clinic.repositories import TokenRepo
-from clinic.security import Permission, Role, allowed, parse_token, verify_secret
+from clinic.security import Permission, Role, allowed, parse_token, token_refusal, verify_secret
 from clinic.service import SessionService
 
 __all__ = ["Clinic", "ClinicDep", "ServiceDep", "BusDep", "Caller", "require", "audit_note",
@@ -88,8 +88,9 @@ def _authenticate(request: Request, clinic: ClinicDep,
     record = request.scope.get("clinic.audit")
     if record is not None:
         record.update(token_id=token_id, role=row["role"])
-    if row["revoked_at"] is not None:
-        raise _unauthorized(f"token {token_id} was revoked at {row['revoked_at']}")
+    refusal = token_refusal(row, clinic.service.clock())
+    if refusal is not None:
+        raise _unauthorized(refusal)
     return Caller(token_id, Role(row["role"]))
 
 
@@ -116,7 +117,7 @@ Rearmer = require(Permission.REARM)
 Admin = require(Permission.ADMIN)
 
 _DESCRIPTIONS = {
-    401: "Missing, malformed, unknown or revoked bearer token.",
+    401: "Missing, malformed, unknown, expired or revoked bearer token.",
     403: "The token's role lacks the permission for this call.",
     404: "The resource named in the path does not exist.",
     409: "Refused by the session state machine, the device or the learner; `detail` says why.",

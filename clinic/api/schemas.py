@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from clinic.security import Role
+from clinic.security import MAX_ROTATION_GRACE_S, MAX_TOKEN_LIFETIME_S, MIN_TOKEN_LIFETIME_S, Role
 from clinic.state_machine import SessionState, TrialKind, TrialStatus
 
 PATIENT_ID = r"^P-[0-9]{3,12}$"
@@ -265,9 +265,23 @@ class PromoteCreate(_Request):
 
 
 # ---------------------------------------------------------------- tokens and audit
+_LIFETIME = Field(None, ge=MIN_TOKEN_LIFETIME_S, le=MAX_TOKEN_LIFETIME_S, examples=[43200],
+                  description="Seconds until the token expires; default: the service's "
+                              "(12 h, one clinical shift). At most 90 days.")
+
+
 class TokenCreate(_Request):
     role: Role
     label: str = Field(pattern=r"^[A-Za-z0-9 ._-]{1,64}$", examples=["demo driver"])
+    lifetime_s: int | None = _LIFETIME
+
+
+class TokenRotate(_Request):
+    grace_s: int = Field(0, ge=0, le=MAX_ROTATION_GRACE_S,
+                         description="Seconds the old token keeps working (0: revoked now).")
+    lifetime_s: int | None = Field(None, ge=MIN_TOKEN_LIFETIME_S, le=MAX_TOKEN_LIFETIME_S,
+                                   description="Lifetime of the new token, s; default: the old "
+                                               "token's lifetime.")
 
 
 class TokenPublic(BaseModel):
@@ -276,7 +290,10 @@ class TokenPublic(BaseModel):
     label: str
     created_at: str
     created_by: str | None
-    revoked_at: str | None
+    expires_at: str = Field(description="From this instant on the token is refused with 401.")
+    revoked_at: str | None = Field(description="Refused from this instant on (may be in the "
+                                               "future: a rotated token's grace).")
+    replaced_by: str | None = Field(description="The token that replaced this one by rotation.")
 
 
 class TokenCreated(TokenPublic):
