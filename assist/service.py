@@ -55,7 +55,7 @@ from wire.messages import (
     encode_command,
 )
 from wire.model_signing import ModelVerifier
-from wire.rpc import PeerUnavailable, RemoteError, call, reply_bytes
+from wire.rpc import PeerUnavailable, RemoteError, answering, call, reply_bytes
 from wire.state_batch import StateBatch
 
 log = logging.getLogger("rehab.assist")
@@ -174,7 +174,7 @@ class AssistService:
         self._declared = [
             session.declare_subscriber(keys.session, self._on_session),
             session.declare_subscriber(f"{keys.prefix}/models/*/current", self._on_announcement),
-            session.declare_queryable(f"{keys.assist_status}/performance", self._on_performance_query),
+            session.declare_queryable(f"{keys.assist_status}/performance", answering(self._on_performance_query)),
             session.liveliness().declare_token(keys.alive("assist", self.instance)),
             # A learner (re)appearing may hold a current model we could not fetch before.
             session.liveliness().declare_subscriber(keys.alive_any("learner"), self._on_learner_alive,

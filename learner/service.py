@@ -35,7 +35,7 @@ from wire.messages import (
     encode,
 )
 from wire.model_signing import sign_model
-from wire.rpc import PeerUnavailable, RemoteError, call, serve_control
+from wire.rpc import PeerUnavailable, RemoteError, answering, call, serve_control
 from wire.state_batch import StateBatch
 
 log = logging.getLogger("rehab.learner")
@@ -106,8 +106,8 @@ class LearnerService:
             session.declare_subscriber(keys.all_devices("session"), self._on_session),
             session.declare_subscriber(keys.all_devices("state"), self._on_state),
             session.declare_queryable(keys.learner_control, serve_control(self._handlers(), self.counters["control"])),
-            session.declare_queryable(f"{keys.prefix}/models/*/versions/*", self._on_version_query),
-            session.declare_queryable(f"{keys.prefix}/models/*/current", self._on_current_query),
+            session.declare_queryable(f"{keys.prefix}/models/*/versions/*", answering(self._on_version_query)),
+            session.declare_queryable(f"{keys.prefix}/models/*/current", answering(self._on_current_query)),
             session.liveliness().declare_token(keys.alive("learner", instance)),
         ]
         self._status_pub = session.declare_publisher(f"{keys.prefix}/learner/{instance}/status", **qos.STATUS.kwargs())

@@ -112,6 +112,31 @@ def serve_control(handlers: Mapping[str, Handler], counters: DecodeCounters | No
             query.reply(query.key_expr, out, **reply_kwargs)
         except Exception as exc:  # noqa: BLE001 - zenoh raises ZError; a reply failure must not kill the queryable
             log.warning("reply on %s failed: %s", key, exc)
+        finally:
+            _finish(query)
+
+    return on_query
+
+
+def _finish(query) -> None:
+    """Send the query's final response now. zenoh sends it when the Query object is dropped; a
+    handler's exception whose traceback reaches this frame keeps it alive in a reference cycle
+    until the garbage collector runs, and the asker waits out its whole timeout (measured: an
+    invalid gateway op answered in 5.0 s instead of 3 ms)."""
+    try:
+        query.drop()
+    except Exception as exc:  # noqa: BLE001 - already dropped, or a session closing
+        log.debug("dropping a query failed: %s", exc)
+
+
+def answering(callback: Callable[[Any], None]) -> Callable[[Any], None]:
+    """A queryable callback that always sends its final response when ``callback`` returns."""
+
+    def on_query(query) -> None:
+        try:
+            callback(query)
+        finally:
+            _finish(query)
 
     return on_query
 

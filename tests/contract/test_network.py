@@ -99,3 +99,44 @@ def test_qos_per_stream():
         assert q.priority != zenoh.Priority.REAL_TIME
     with pytest.raises(ValueError):
         qos.declare_publisher(None, "k", "nope")
+
+
+class _FakeQuery:
+    """What serve_control and answering use of a zenoh Query."""
+
+    def __init__(self, payload: bytes | None) -> None:
+        self.key_expr = "rehab/device/hd2-1/control"
+        self.payload = None if payload is None else type("P", (), {"to_bytes": lambda _s: payload})()
+        self.replies: list[bytes] = []
+        self.dropped = 0
+
+    def reply(self, key, payload, **kw) -> None:
+        self.replies.append(payload)
+
+    def drop(self) -> None:
+        self.dropped += 1
+
+
+def test_a_query_is_finished_when_its_handler_fails_not_when_the_gc_runs():
+    """An error raised from another thread's answer (the gateway's loop) used to keep the Query
+    alive in a reference cycle: the asker got its reply only at its own timeout (5 s)."""
+    from wire.messages import ControlReply, decode
+    from wire.rpc import answering, make_request, serve_control
+
+    failure = ValueError("bad params")
+
+    def handler(request, key):
+        raise failure
+
+    for payload in (make_request("start_trial", {"x": 1}), b"\xc1junk", None):
+        query = _FakeQuery(payload)
+        serve_control({"start_trial": handler})(query)
+        assert query.dropped == 1 and len(query.replies) == 1
+        assert decode(query.replies[0], ControlReply).ok is False
+
+    query = _FakeQuery(b"")
+    try:
+        answering(lambda q: (_ for _ in ()).throw(RuntimeError("boom")))(query)
+    except RuntimeError:
+        pass
+    assert query.dropped == 1
