@@ -13,7 +13,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from clinic.api import error_responses
-from clinic.api.audit import AuditMiddleware
+from clinic.api.audit import AuditMiddleware, note_interrupted
 from clinic.api.deps import Clinic
 from clinic.api.routes import audit, devices, export, health, models, people, sessions, tasks, tokens, trials
 from clinic.bus import ClinicBus
@@ -35,8 +35,10 @@ Session control of the learning-from-demonstration rehabilitation robot, for cli
 * **Auth**: `Authorization: Bearer <token>`; roles `admin`, `therapist`, `integration`, `viewer`.
   Tokens expire (default 12 h, one clinical shift; `lifetime_s` when created); an admin rotates
   (POST /tokens/{id}/rotate) or revokes them. Expired and revoked tokens get **401**.
-  Every state-changing call is written to the audit log (GET /audit, admin only), refused ones
-  included.
+* **Audit**: every state-changing call and every read of patient data (sessions, trials,
+  samples, exports, telemetry, patients) is written to the audit log (GET /audit, admin only),
+  refused ones included, and committed before the response is sent; an action's row is
+  committed before it acts.
 * **Safety**: POST /devices/{id}/protective-stop is a *software* protective stop. The robot's
   **hardware emergency stop is outside all software** and cannot be triggered, overridden or
   reset through this API.
@@ -65,6 +67,10 @@ def create_app(settings: Settings, bus: ClinicBus, *, clock: Callable[[], str] =
     db = Database(settings.db)
     db.migrate()
     service = SessionService(db, bus, min_demonstrations=settings.min_demonstrations, clock=clock)
+    interrupted = note_interrupted(db)
+    if interrupted:
+        log.warning("%d audited action(s) were under way when the service stopped; marked "
+                    "'interrupted' in the audit log (outcome 102)", interrupted)
     recovered = service.recover_after_restart()
     for trial in recovered:
         log.warning("trial %s of session %s was running when the service stopped: marked aborted "

@@ -223,14 +223,36 @@ class ModelCacheRepo:
 
 
 class AuditRepo:
+    #: ``outcome`` of an action under way (HTTP 102 Processing): written before the action, set
+    #: to the response's status before the response is sent. One left after a restart is an
+    #: action the service was performing when it stopped.
+    UNDER_WAY = 102
+
     def __init__(self, conn: sqlite3.Connection) -> None:
         self.conn = conn
 
-    def add(self, entry: dict[str, Any]) -> None:
-        self.conn.execute(
+    def add(self, entry: dict[str, Any]) -> int:
+        cur = self.conn.execute(
             "INSERT INTO audit (at, request_id, token_id, role, method, path, action, outcome, detail) "
             "VALUES (:at, :request_id, :token_id, :role, :method, :path, :action, :outcome, :detail)",
             entry)
+        return cur.lastrowid
+
+    def finish(self, audit_id: int, outcome: int, detail: str | None, action: str | None) -> bool:
+        cur = self.conn.execute(
+            "UPDATE audit SET outcome = ?, detail = ?, action = COALESCE(?, action) "
+            "WHERE audit_id = ? AND outcome = ?",
+            (outcome, detail, action, audit_id, self.UNDER_WAY))
+        return cur.rowcount == 1
+
+    def mark_interrupted(self, note: str) -> int:
+        """Annotate the actions left under way by a previous process; returns how many."""
+        cur = self.conn.execute(
+            "UPDATE audit SET "
+            "detail = CASE WHEN detail IS NULL THEN ? ELSE detail || '; ' || ? END "
+            "WHERE outcome = ? AND (detail IS NULL OR detail NOT LIKE '%' || ? || '%')",
+            (note, note, self.UNDER_WAY, note))
+        return cur.rowcount
 
     def list(self, *, limit: int, after_id: int, token_id: str | None, outcome: int | None) -> list[dict]:
         where, args = ["audit_id > ?"], [after_id]

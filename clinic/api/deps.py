@@ -1,7 +1,9 @@
 """Dependencies shared by the routes (``Annotated`` aliases, as in full-stack-fastapi-template).
 
 Authentication writes who is calling into the request's audit record, so refused calls (401/403)
-are audited with whatever identity could be established.
+are audited with whatever identity could be established. Authorisation of a state-changing call
+commits its audit row before the route acts; ``PatientReader`` marks a read of patient data for
+the audit (see :mod:`clinic.api.audit`).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from clinic.api.audit import READ_ONLY_METHODS, begin_action, mark_patient_read
 from clinic.api.schemas import ErrorBody
 from clinic.bus import ClinicBus
 from clinic.config import Settings
@@ -21,7 +24,7 @@ from clinic.security import Permission, Role, allowed, parse_token, token_refusa
 from clinic.service import SessionService
 
 __all__ = ["Clinic", "ClinicDep", "ServiceDep", "BusDep", "Caller", "require", "audit_note",
-           "errors"]
+           "errors", "PatientReader"]
 
 
 @dataclass
@@ -100,9 +103,11 @@ CurrentCaller = Annotated[Caller, Depends(_authenticate)]
 def require(permission: Permission):
     """A dependency that admits callers whose role holds ``permission`` (else 403)."""
 
-    def check(caller: CurrentCaller) -> Caller:
+    def check(caller: CurrentCaller, request: Request, clinic: ClinicDep) -> Caller:
         if not allowed(caller.role, permission):
             raise HTTPException(403, f"role '{caller.role.value}' may not {permission.value.replace('_', ' ')}")
+        if request.method not in READ_ONLY_METHODS:
+            begin_action(clinic.db, request.scope, clinic.service.clock())
         return caller
 
     return Annotated[Caller, Depends(check)]
@@ -116,12 +121,22 @@ Stopper = require(Permission.PROTECTIVE_STOP)
 Rearmer = require(Permission.REARM)
 Admin = require(Permission.ADMIN)
 
+
+def _patient_read(caller: Reader, request: Request) -> Caller:
+    mark_patient_read(request.scope)
+    return caller
+
+
+#: A reader of patient data (sessions, trials, samples, exports, telemetry, patients): audited.
+PatientReader = Annotated[Caller, Depends(_patient_read)]
+
 _DESCRIPTIONS = {
     401: "Missing, malformed, unknown, expired or revoked bearer token.",
     403: "The token's role lacks the permission for this call.",
     404: "The resource named in the path does not exist.",
     409: "Refused by the session state machine, the device or the learner; `detail` says why.",
-    503: "The device gateway or the learner did not answer in time.",
+    503: "The device gateway or the learner did not answer in time, or the audit log cannot "
+         "be written (the call was not performed).",
 }
 
 

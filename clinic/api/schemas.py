@@ -309,7 +309,9 @@ class AuditEntry(BaseModel):
     method: str
     path: str
     action: str | None
-    outcome: int = Field(description="HTTP status of the response.")
+    outcome: int = Field(description="HTTP status of the response; 102 while the action is "
+                                     "under way (or was, when the service stopped before "
+                                     "answering).")
     detail: str | None
 
 

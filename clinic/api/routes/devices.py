@@ -9,7 +9,8 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Query, Request
 from fastapi.responses import StreamingResponse
 
-from clinic.api.deps import BusDep, ClinicDep, Reader, Rearmer, Stopper, audit_note, errors
+from clinic.api.deps import (BusDep, ClinicDep, PatientReader, Reader, Rearmer, Stopper,
+                             audit_note, errors)
 from clinic.api.schemas import DevicePublic
 from clinic.bus import DeviceInfo
 from clinic.service import bus_error
@@ -82,8 +83,9 @@ async def _pump(source, queue: asyncio.Queue) -> None:
     200: {"description": "`text/event-stream`: `event: state` with a JSON state sample, "
                          "decimated by sample time; `event: end` when the device stream ends.",
           "content": {"text/event-stream": {"schema": {"type": "string"}}}}},
-    response_class=StreamingResponse, summary="Live state stream (Server-Sent Events, ~50 Hz)")
-async def telemetry(device_id: DeviceIdPath, caller: Reader, clinic: ClinicDep,
+    response_class=StreamingResponse, summary="Live state stream (Server-Sent Events, ~50 Hz)",
+    description="Opening a stream is audited (one row per stream).")
+async def telemetry(device_id: DeviceIdPath, caller: PatientReader, clinic: ClinicDep,
                     rate_hz: Annotated[float | None, Query(ge=1, le=200, description=
                                        "Decimate to this rate (default: the service's, ~50 Hz)")] = None,
                     max_events: Annotated[int | None, Query(ge=1, le=10_000_000, description=

@@ -6,7 +6,8 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Query, Request, Response
 
-from clinic.api.deps import ClinicDep, Reader, Registrar, ServiceDep, audit_note, errors
+from clinic.api.deps import (ClinicDep, PatientReader, Reader, Registrar, ServiceDep,
+                             audit_note, errors)
 from clinic.api.schemas import PatientCreate, PatientPublic, TherapistCreate, TherapistPublic
 from clinic.repositories import PeopleRepo
 
@@ -29,7 +30,7 @@ def register_patient(body: PatientCreate, caller: Registrar, service: ServiceDep
 
 
 @router.get("/patients", response_model=list[PatientPublic], responses=errors(), summary="List patients")
-def list_patients(caller: Reader, clinic: ClinicDep, limit: Limit = 100, offset: Offset = 0):
+def list_patients(caller: PatientReader, clinic: ClinicDep, limit: Limit = 100, offset: Offset = 0):
     with clinic.db.connect() as conn:
         return [PatientPublic(patient_id=r["patient_id"], created_at=r["created_at"])
                 for r in PeopleRepo(conn, "patient").list(limit, offset)]
@@ -37,7 +38,7 @@ def list_patients(caller: Reader, clinic: ClinicDep, limit: Limit = 100, offset:
 
 @router.get("/patients/{patient_id}", response_model=PatientPublic, responses=errors(404),
             summary="Get a patient")
-def get_patient(patient_id: Annotated[str, Path(max_length=64)], caller: Reader,
+def get_patient(patient_id: Annotated[str, Path(max_length=64)], caller: PatientReader,
                 service: ServiceDep) -> PatientPublic:
     row = service.person("patient", patient_id)
     return PatientPublic(patient_id=row["patient_id"], created_at=row["created_at"])

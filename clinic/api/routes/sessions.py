@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Query, Request
 
-from clinic.api.deps import Operator, Reader, ServiceDep, audit_note, errors
+from clinic.api.deps import Operator, PatientReader, ServiceDep, audit_note, errors
 from clinic.api.schemas import (AbortCreate, AdoptModel, DemonstrationCreate, JobPublic,
                                 ReproductionCreate, SessionCreate, SessionPublic, TaskId,
                                 TrainCreate, TrialPublic)
@@ -40,7 +40,7 @@ def create_session(body: SessionCreate, caller: Operator, service: ServiceDep,
 
 
 @router.get("", response_model=list[SessionPublic], responses=errors(), summary="List sessions")
-def list_sessions(caller: Reader, service: ServiceDep,
+def list_sessions(caller: PatientReader, service: ServiceDep,
                   state: SessionState | None = None,
                   patient_id: Annotated[str | None, Query(max_length=64)] = None,
                   task: TaskId | None = None,
@@ -53,13 +53,15 @@ def list_sessions(caller: Reader, service: ServiceDep,
 
 @router.get("/{session_id}", response_model=SessionPublic, responses=errors(404),
             summary="Get a session (a finished training job is applied on read)")
-def get_session(session_id: SessionIdPath, caller: Reader, service: ServiceDep) -> SessionPublic:
+def get_session(session_id: SessionIdPath, caller: PatientReader,
+                service: ServiceDep) -> SessionPublic:
     return session_public(service.session(session_id))
 
 
 @router.get("/{session_id}/trials", response_model=list[TrialPublic], responses=errors(404),
             summary="List the session's trials with their metrics")
-def list_trials(session_id: SessionIdPath, caller: Reader, service: ServiceDep) -> list[TrialPublic]:
+def list_trials(session_id: SessionIdPath, caller: PatientReader,
+                service: ServiceDep) -> list[TrialPublic]:
     return [trial_public(t) for t in service.trials(session_id)]
 
 

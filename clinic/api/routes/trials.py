@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Query, Request
 
-from clinic.api.deps import Operator, Reader, ServiceDep, audit_note, errors
+from clinic.api.deps import Operator, PatientReader, Reader, ServiceDep, audit_note, errors
 from clinic.api.routes.sessions import trial_public
 from clinic.api.schemas import JobPublic, TrialPublic, TrialSamplesPublic
 
@@ -16,7 +16,7 @@ IdPath = Annotated[str, Path(max_length=64)]
 
 @router.get("/trials/{trial_id}", response_model=TrialPublic, responses=errors(404),
             summary="Get a trial with its status and metrics")
-def get_trial(trial_id: IdPath, caller: Reader, service: ServiceDep) -> TrialPublic:
+def get_trial(trial_id: IdPath, caller: PatientReader, service: ServiceDep) -> TrialPublic:
     return trial_public(service.trial(trial_id))
 
 
@@ -28,7 +28,7 @@ def get_trial(trial_id: IdPath, caller: Reader, service: ServiceDep) -> TrialPub
                         "(the answer's `rate_hz` is the actual rate). 404 if the learner holds no "
                         "recording of the trial, 409 while it runs, 503 if the learner does not "
                         "answer.")
-def trial_samples(trial_id: IdPath, caller: Reader, service: ServiceDep,
+def trial_samples(trial_id: IdPath, caller: PatientReader, service: ServiceDep,
                   rate_hz: Annotated[float, Query(ge=1, le=100, description=
                                      "Target sample rate, Hz (1..100)")] = 50.0) -> TrialSamplesPublic:
     return TrialSamplesPublic(**service.trial_samples(trial_id, rate_hz))
