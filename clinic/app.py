@@ -20,6 +20,7 @@ from clinic.bus import ClinicBus
 from clinic.config import Settings
 from clinic.db import Database
 from clinic.service import SessionService, utc_now
+from clinic.telemetry import StreamQuota
 
 __all__ = ["create_app", "API_VERSION"]
 
@@ -38,7 +39,7 @@ Session control of the learning-from-demonstration rehabilitation robot, for cli
 * **Audit**: every state-changing call and every read of patient data (sessions, trials,
   samples, exports, telemetry, patients) is written to the audit log (GET /audit, admin only),
   refused ones included, and committed before the response is sent; an action's row is
-  committed before it acts.
+  committed before it acts. A token holds at most a few telemetry streams at once (**429**).
 * **Safety**: POST /devices/{id}/protective-stop is a *software* protective stop. The robot's
   **hardware emergency stop is outside all software** and cannot be triggered, overridden or
   reset through this API.
@@ -84,7 +85,8 @@ def create_app(settings: Settings, bus: ClinicBus, *, clock: Callable[[], str] =
 
     app = FastAPI(title="Rehab LfD — session control", version=API_VERSION, description=DESCRIPTION,
                   openapi_tags=TAGS, lifespan=lifespan)
-    app.state.clinic = Clinic(settings=settings, db=db, bus=bus, service=service)
+    app.state.clinic = Clinic(settings=settings, db=db, bus=bus, service=service,
+                              streams=StreamQuota(settings.telemetry_streams_per_token))
     app.state.recovered_trials = [t["trial_id"] for t in recovered]
     error_responses.install(app)
     for module in (health, tokens, audit, people, tasks, devices, sessions, trials, models, export):

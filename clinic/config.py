@@ -41,6 +41,9 @@ class Settings:
     #: Lifetime of a token when its creator names none: one clinical shift (see
     #: :data:`clinic.security.DEFAULT_TOKEN_LIFETIME_S`).
     token_lifetime_h: float = 12.0
+    #: Telemetry (SSE) streams one token may hold open at once; the next is refused with 429.
+    #: Four covers a clinician's screens; a leaked or buggy client cannot pin the service.
+    telemetry_streams_per_token: int = 4
     log_level: str = "info"
 
     def validated(self) -> "Settings":
@@ -71,6 +74,9 @@ class Settings:
         if not MIN_TOKEN_LIFETIME_S <= lifetime_s <= MAX_TOKEN_LIFETIME_S:
             raise SettingsError(f"token_lifetime_h must be in {MIN_TOKEN_LIFETIME_S / 3600:g}.."
                                 f"{MAX_TOKEN_LIFETIME_S / 3600:g}; got {self.token_lifetime_h}")
+        if not 1 <= self.telemetry_streams_per_token <= 64:
+            raise SettingsError(f"telemetry_streams_per_token must be in 1..64; "
+                                f"got {self.telemetry_streams_per_token}")
         if self.log_level not in {"critical", "error", "warning", "info", "debug"}:
             raise SettingsError(f"log_level must be one of critical/error/warning/info/debug; "
                                 f"got {self.log_level!r}")

@@ -1,12 +1,14 @@
-"""Telemetry for a clinician's screen: decimation by sample time and SSE framing (pure)."""
+"""Telemetry for a clinician's screen: decimation by sample time, SSE framing, and the bound on
+the streams a token holds open (pure)."""
 
 from __future__ import annotations
 
 import json
 import math
+import threading
 from typing import Any
 
-__all__ = ["Decimator", "sse_event", "sse_comment"]
+__all__ = ["Decimator", "sse_event", "sse_comment", "StreamQuota"]
 
 
 class Decimator:
@@ -48,3 +50,36 @@ def sse_event(data: dict[str, Any], event: str = "state", event_id: int | None =
 def sse_comment(text: str) -> str:
     """An SSE comment line (keep-alive)."""
     return f": {text}\n\n"
+
+
+class StreamQuota:
+    """At most ``per_token`` streams open at once per token id; a released slot is free again."""
+
+    def __init__(self, per_token: int) -> None:
+        if per_token < 1:
+            raise ValueError(f"per_token must be at least 1; got {per_token}")
+        self.per_token = per_token
+        self._open: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def acquire(self, token_id: str) -> bool:
+        """Take a slot for ``token_id``; False (nothing taken) if all of its slots are in use."""
+        with self._lock:
+            n = self._open.get(token_id, 0)
+            if n >= self.per_token:
+                return False
+            self._open[token_id] = n + 1
+            return True
+
+    def release(self, token_id: str) -> None:
+        """Give back a slot taken by :meth:`acquire` (exactly once per successful acquire)."""
+        with self._lock:
+            n = self._open.get(token_id, 0)
+            if n <= 1:
+                self._open.pop(token_id, None)
+            else:
+                self._open[token_id] = n - 1
+
+    def open_streams(self, token_id: str) -> int:
+        with self._lock:
+            return self._open.get(token_id, 0)

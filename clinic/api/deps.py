@@ -22,6 +22,7 @@ from clinic.db import Database
 from clinic.repositories import TokenRepo
 from clinic.security import Permission, Role, allowed, parse_token, token_refusal, verify_secret
 from clinic.service import SessionService
+from clinic.telemetry import StreamQuota
 
 __all__ = ["Clinic", "ClinicDep", "ServiceDep", "BusDep", "Caller", "require", "audit_note",
            "errors", "PatientReader"]
@@ -29,12 +30,14 @@ __all__ = ["Clinic", "ClinicDep", "ServiceDep", "BusDep", "Caller", "require", "
 
 @dataclass
 class Clinic:
-    """What one app instance holds: settings, database, bus and the session service."""
+    """What one app instance holds: settings, database, bus, the session service and the
+    telemetry streams open per token."""
 
     settings: Settings
     db: Database
     bus: ClinicBus
     service: SessionService
+    streams: StreamQuota
 
 
 def _clinic(request: Request) -> Clinic:
@@ -135,6 +138,7 @@ _DESCRIPTIONS = {
     403: "The token's role lacks the permission for this call.",
     404: "The resource named in the path does not exist.",
     409: "Refused by the session state machine, the device or the learner; `detail` says why.",
+    429: "Too many telemetry streams open with this token; close one first.",
     503: "The device gateway or the learner did not answer in time, or the audit log cannot "
          "be written (the call was not performed).",
 }

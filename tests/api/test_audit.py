@@ -221,4 +221,5 @@ def test_no_audit_no_patient_data(api, audit_down):
     assert "P-" not in r.text
     with api.client.stream("GET", "/devices/sim-1/telemetry", headers=api.auth(api.admin)) as r:
         assert r.status_code == 503
+    assert api.app.state.clinic.streams.open_streams(api.admin.split("_")[1]) == 0
     assert api.call("GET", "/tasks").status_code == 200  # not patient data: not audited

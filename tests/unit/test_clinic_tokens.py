@@ -1,4 +1,4 @@
-"""Pure token rules (lifetime, revocation, rotation grace)."""
+"""Pure token rules (lifetime, revocation, rotation grace) and the telemetry stream quota."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import pytest
 
 from clinic.security import (MAX_TOKEN_LIFETIME_S, active_tokens, expiry_after, format_instant,
                              parse_instant, token_refusal)
+from clinic.telemetry import StreamQuota
 
 NOW = "2025-03-01T08:00:00.000Z"
 
@@ -58,3 +59,22 @@ def test_active_tokens_filters_by_now():
     rows = [_row(token_id="a"), _row(token_id="b", revoked_at=NOW),
             _row(token_id="c", expires_at=NOW)]
     assert [r["token_id"] for r in active_tokens(rows, NOW)] == ["a"]
+
+
+def test_stream_quota_bounds_each_token_and_frees_on_release():
+    quota = StreamQuota(2)
+    assert quota.acquire("t1") and quota.acquire("t1")
+    assert not quota.acquire("t1")
+    assert quota.acquire("t2")  # per token
+    quota.release("t1")
+    assert quota.open_streams("t1") == 1 and quota.acquire("t1")
+    for _ in range(2):
+        quota.release("t1")
+    assert quota.open_streams("t1") == 0
+    quota.release("t1")  # an extra release never makes room for more than the bound
+    assert quota.acquire("t1") and quota.acquire("t1") and not quota.acquire("t1")
+
+
+def test_stream_quota_needs_a_slot():
+    with pytest.raises(ValueError, match="per_token must be at least 1; got 0"):
+        StreamQuota(0)

@@ -6,7 +6,7 @@ import asyncio
 import contextlib
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Query, Request
+from fastapi import APIRouter, HTTPException, Path, Query, Request
 from fastapi.responses import StreamingResponse
 
 from clinic.api.deps import (BusDep, ClinicDep, PatientReader, Reader, Rearmer, Stopper,
@@ -78,13 +78,30 @@ async def _pump(source, queue: asyncio.Queue) -> None:
         await queue.put(None)
 
 
+class _SlotStream(StreamingResponse):
+    """A stream that gives its token's slot back however it ends (finished, client gone, error),
+    even if its body never started."""
+
+    def __init__(self, content, release, **kwargs) -> None:
+        super().__init__(content, **kwargs)
+        self._release = release
+
+    async def __call__(self, scope, receive, send) -> None:
+        try:
+            await super().__call__(scope, receive, send)
+        finally:
+            self._release()
+
+
 @router.get("/{device_id}/telemetry", responses={
-    **errors(404, 503),
+    **errors(404, 429, 503),
     200: {"description": "`text/event-stream`: `event: state` with a JSON state sample, "
                          "decimated by sample time; `event: end` when the device stream ends.",
           "content": {"text/event-stream": {"schema": {"type": "string"}}}}},
     response_class=StreamingResponse, summary="Live state stream (Server-Sent Events, ~50 Hz)",
-    description="Opening a stream is audited (one row per stream).")
+    description="A token may hold `telemetry_streams_per_token` streams (default 4) open at "
+                "once; the next is refused with 429 until one closes. Opening a stream is "
+                "audited (one row per stream).")
 async def telemetry(device_id: DeviceIdPath, caller: PatientReader, clinic: ClinicDep,
                     rate_hz: Annotated[float | None, Query(ge=1, le=200, description=
                                        "Decimate to this rate (default: the service's, ~50 Hz)")] = None,
@@ -92,6 +109,10 @@ async def telemetry(device_id: DeviceIdPath, caller: PatientReader, clinic: Clin
                                           "End the stream after this many events")] = None):
     _call(clinic.bus.device_status, device_id)
     rate = min(rate_hz or clinic.settings.telemetry_rate_hz, clinic.settings.telemetry_rate_hz)
+    if not clinic.streams.acquire(caller.token_id):
+        raise HTTPException(429, f"token {caller.token_id} already has "
+                                 f"{clinic.streams.per_token} telemetry streams open (the limit); "
+                                 "close one before opening another")
 
     async def events():
         decimator, queue, sent = Decimator(rate), asyncio.Queue(maxsize=1000), 0
@@ -119,5 +140,6 @@ async def telemetry(device_id: DeviceIdPath, caller: PatientReader, clinic: Clin
                 with contextlib.suppress(Exception):
                     await aclose()
 
-    return StreamingResponse(events(), media_type="text/event-stream",
-                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+    return _SlotStream(events(), lambda: clinic.streams.release(caller.token_id),
+                       media_type="text/event-stream",
+                       headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
