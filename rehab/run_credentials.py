@@ -52,16 +52,21 @@ def identity_of(job_args: Sequence[str]) -> str | None:
 
 class RunCredentials:
     """A fresh CA in ``directory`` and certificates for the router, learner, api and the
-    gateway and assist of each of ``devices`` (plus ``extra`` names, e.g. a test's stranger)."""
+    gateway and assist of each of ``devices`` (plus ``extra`` names, e.g. a test's stranger).
+
+    ``ips``: the IP subjectAltNames of every certificate (default: loopback only). A client
+    verifies that the router's certificate names the address it connects to, so a run whose
+    services reach the router across hosts (e.g. network namespaces) lists those addresses."""
 
     def __init__(self, directory: str | Path, devices: Sequence[str],
-                 extra: Sequence[str] = ()) -> None:  # fmt: skip
+                 extra: Sequence[str] = (), ips: Sequence[str] | None = None) -> None:  # fmt: skip
         from wire.pki import throwaway_pki
 
         self.devices = tuple(dict.fromkeys(devices))
         names = [*_SERVICE_IDENTITIES, *(f"{role}-{d}" for d in self.devices for role in DEVICE_ROLES),
                  *extra]  # fmt: skip
-        self.pki = throwaway_pki(directory, list(dict.fromkeys(names)))
+        san = {} if ips is None else {"ips": tuple(dict.fromkeys(ips))}
+        self.pki = throwaway_pki(directory, list(dict.fromkeys(names)), **san)
 
     @property
     def directory(self) -> Path:

@@ -50,6 +50,18 @@ def test_a_run_issues_one_certificate_per_identity_and_the_group_hands_it_out(tm
     group.stop_all()
 
 
+def test_a_run_across_hosts_names_their_addresses_in_every_certificate(tmp_path):
+    """Clients verify the router's certificate against the address they dial: a run whose hosts
+    reach the router on another address lists it (``ips``); the default stays loopback."""
+    from wire.pki import read_cert
+
+    creds = RunCredentials(tmp_path / "hosts", ["hd2-1"], ips=("127.0.0.1", "10.231.0.3", "127.0.0.1"))
+    for cn in ("router", "gateway-hd2-1", "api"):
+        assert read_cert(creds.env(cn)["REHAB_TLS_CERT"]).ips == ("127.0.0.1", "10.231.0.3")
+    default = RunCredentials(tmp_path / "loopback", ["hd2-1"])
+    assert read_cert(default.env("router")["REHAB_TLS_CERT"]).ips == ("127.0.0.1",)
+
+
 def _bare_env() -> dict:
     return {k: v for k, v in os.environ.items() if not k.startswith(("REHAB_TLS", "REHAB_INSECURE"))}
 
