@@ -298,6 +298,8 @@ def test_router_turns_the_acl_on_with_tls_and_refuses_it_without(tmp_path, capsy
     with pytest.raises(InvalidSettingsError, match="needs TLS"):
         router_main.access_control_for(plain, ["hd2-1"])
     assert router_main.run(_router_args(["--acl-devices", "hd2-1"])) == 2
+    assert "no TLS certificates configured" in capsys.readouterr().err  # secure by default
+    assert router_main.run(_router_args(["--insecure", "--acl-devices", "hd2-1"])) == 2
     assert "needs TLS" in capsys.readouterr().err
     assert router_main.run(_router_args(p.args("router") + ["--acl-devices", "bad/id"])) == 2
     assert router_main.run(_router_args(p.args("router") + ["--acl-devices", "hd2-1", "--acl-print"])) == 0
