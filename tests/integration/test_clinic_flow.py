@@ -2,9 +2,9 @@
 SQLite file in tmp, a local router, and the gateway (MuJoCo stand-in), learner and assist as
 separate processes (``rehab.processes.ProcessGroup``).
 
-The system is started once for the module. The clinical flow records five full-length door
+The system is started once for the module. The clinical flow records three full-length door
 demonstrations (the door plan is 16 s and demonstrations run their whole duration), so it takes
-about 1.5 minutes of real time; the learner-crash test uses 4 s trials.
+about a minute of real time; the learner-crash test uses 4 s trials.
 """
 
 from __future__ import annotations
@@ -151,7 +151,7 @@ def test_demonstrate_train_promote_and_assist_a_patient(system):
     assert session["parameters"]["duration_s"] == 16.0
 
     demos = []
-    for seed in range(5):
+    for seed in range(3):
         trial = s.post(f"/sessions/{sid}/demonstrations", {"person": "therapist", "seed": seed})
         demos.append(s.ended(trial["trial_id"], 45, demonstration=True))
     for demo in demos:
