@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Callable, TypeVar
 
@@ -120,15 +121,18 @@ class ProcessGroup:
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
         self.services: dict[str, ServiceProcess] = {}
 
-    def start(self, name: str, *job_args: str, env: dict[str, str] | None = None) -> ServiceProcess:
+    def start(self, name: str, *job_args: str, env: dict[str, str] | None = None,
+              launcher: Sequence[str] = ()) -> ServiceProcess:  # fmt: skip
         """Start ``rehab <job_args>`` as service ``name`` (its output goes to ``<name>.log``).
 
-        ``env`` adds variables for this service only. Starting a name again after its process
-        exited reuses the name (and appends to its log).
+        ``env`` adds variables for this service only. ``launcher`` is a command that runs the
+        service in place (it must exec it, so the process is the service), e.g. ``ip netns exec
+        NS`` to start it on another "host" (:mod:`rehab.netns`). Starting a name again after
+        its process exited reuses the name (and appends to its log).
         """
         if name in self.services and self.services[name].alive:
             raise RuntimeError(f"service {name!r} is already running")
-        argv = [sys.executable, "-m", "rehab.cli", *job_args]
+        argv = [*launcher, sys.executable, "-m", "rehab.cli", *job_args]
         tls = self.credentials.env_for(job_args) if self.credentials is not None else {}
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "ab")
