@@ -14,6 +14,10 @@ from wire.errors import InvalidSettingsError
 from wire.network import NetworkSettings, add_network_arguments
 
 
+#: Variables that override this job's own flags (a settings file's value yields to them).
+ENV_VARS = {"model_verify_key": "REHAB_MODEL_VERIFY_KEY"}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device-id", default="hd2-1", help="device to assist (default hd2-1)")
     parser.add_argument("--force-limit", type=float, default=None, help="assist saturation per axis, N")

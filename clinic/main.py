@@ -125,3 +125,11 @@ def run(args: argparse.Namespace) -> int:
 
 def _exit_on_signal(signum, frame) -> None:
     raise SystemExit(0)
+
+
+#: Variables that override this job's own flags (``Settings.from_env`` reads REHAB_API_<FIELD>
+#: when the flag is missing), so a settings file's value (``--config``) yields to them.
+ENV_VARS = {"host": "REHAB_API_HOST", "port": "REHAB_API_PORT", "db": "REHAB_API_DB",
+            "allow_remote": "REHAB_API_ALLOW_REMOTE",
+            "min_demonstrations": "REHAB_API_MIN_DEMONSTRATIONS",
+            "lifetime_h": "REHAB_API_TOKEN_LIFETIME_H"}

@@ -33,6 +33,10 @@ def default_training_specs() -> dict:
     return specs
 
 
+#: Variables that override this job's own flags (a settings file's value yields to them).
+ENV_VARS = {"model_signing_key": "REHAB_MODEL_SIGNING_KEY"}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", default="learner-data", type=Path,
                         help="directory for recorded trials and model versions (default ./learner-data)")

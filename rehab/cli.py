@@ -3,12 +3,18 @@
 Each job lives in its own module exposing ``add_arguments(parser)`` and ``run(args) -> int``;
 modules are imported only when their subcommand runs, so ``rehab --help`` stays instant and a
 broken optional piece cannot stop the others from starting.
+
+The services (``settings_file=True``) also take ``--config FILE`` (env ``REHAB_CONFIG``), a
+TOML file of their own flags (:mod:`rehab.settings_file`): flag > environment > file > default,
+the environment's variables being the network's (``wire.network.NETWORK_ENV_VARS``) and the
+job module's own ``ENV_VARS``.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from dataclasses import dataclass
 
@@ -20,17 +26,23 @@ class Job:
     name: str
     module: str
     help: str
+    settings_file: bool = False  # takes --config FILE / REHAB_CONFIG
 
 
 # Top-level jobs. Nested groups (``bench``) are listed in GROUPS.
 JOBS: tuple[Job, ...] = (
     Job("demo", "rehab.demo", "Run the paper's two experiments end to end and write a report."),
-    Job("router", "wire.router_main", "Run a Zenoh router (no zenohd needed) on the configured endpoint."),
+    Job("router", "wire.router_main", "Run a Zenoh router (no zenohd needed) on the configured endpoint.",
+        settings_file=True),
     Job("pki", "wire.pki", "Clinic certificates for the bus: init a CA, issue/renew/list service certificates."),
-    Job("gateway", "gateway.main", "Run the device gateway: the HD2 bridge or the MuJoCo stand-in, at 1 kHz."),
-    Job("assist", "assist.main", "Run the edge assist service: model query + adaptive PID per state sample."),
-    Job("learner", "learner.main", "Run the learner service: record trials, fit and version GMM models."),
-    Job("api", "clinic.main", "Run the REST session-control service for clinical systems (FastAPI)."),
+    Job("gateway", "gateway.main", "Run the device gateway: the HD2 bridge or the MuJoCo stand-in, at 1 kHz.",
+        settings_file=True),
+    Job("assist", "assist.main", "Run the edge assist service: model query + adaptive PID per state sample.",
+        settings_file=True),
+    Job("learner", "learner.main", "Run the learner service: record trials, fit and version GMM models.",
+        settings_file=True),
+    Job("api", "clinic.main", "Run the REST session-control service for clinical systems (FastAPI).",
+        settings_file=True),
     Job("simulate", "simulator.cli", "Generate the paper's demonstration sets on the MuJoCo device and fit the model."),
     Job("fit", "learner.fit_cli", "Fit the impedance model on synthetic or saved demonstrations and print it."),
 )
@@ -55,6 +67,11 @@ def _add_job(subparsers: argparse._SubParsersAction, job: Job) -> None:
         parser.set_defaults(_import_error=exc)
         return
     module.add_arguments(parser)
+    if job.settings_file:
+        from rehab.settings_file import add_config_argument
+
+        add_config_argument(parser)
+        parser.set_defaults(_job_parser=parser)
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
@@ -95,7 +112,38 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rehab {job.name}: cannot load {job.module}: {error}", file=sys.stderr)
         return 2
     module = importlib.import_module(job.module)
+    if job.settings_file:
+        from rehab.settings_file import SettingsFileError
+
+        try:
+            args = _with_settings_file(parser, argv, args, module, os.environ)
+        except SettingsFileError as exc:
+            print(f"rehab {job.name}: {exc}", file=sys.stderr)
+            return 2
     return int(module.run(args) or 0)
+
+
+def job_env_vars(module) -> dict[str, str | tuple[str, ...]]:
+    """The variables that hide a settings file's value, by flag ``dest``: the network's and
+    the job module's own ``ENV_VARS``."""
+    from wire.network import NETWORK_ENV_VARS
+
+    return {**NETWORK_ENV_VARS, **getattr(module, "ENV_VARS", {})}
+
+
+def _with_settings_file(parser: argparse.ArgumentParser, argv: list[str], args: argparse.Namespace,
+                        module, env) -> argparse.Namespace:  # fmt: skip
+    """``args`` again with the job's settings file (``--config`` or REHAB_CONFIG) applied."""
+    from rehab.settings_file import CONFIG_ENV, load_settings, parse_with_settings
+
+    path = args.config or env.get(CONFIG_ENV)
+    if not path:
+        return args
+    settings = load_settings(path, args._job_parser, env=env, env_vars=job_env_vars(module))
+    overridden = ", ".join(f"{key} ({var})" for key, var in settings.overridden.items())
+    print(f"settings from {path}" + (f"; the environment overrides {overridden}" if overridden else ""),
+          file=sys.stderr, flush=True)  # fmt: skip
+    return parse_with_settings(parser, argv, settings, args._job_parser)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,9 @@
 """One network configuration for every service: mode, endpoints, scouting, queues, lease.
 
-Precedence: command-line flag > environment variable > default. Environment variables:
+Precedence: command-line flag > environment variable > settings file > default. A service's
+settings file (``rehab <job> --config FILE``, :mod:`rehab.settings_file`) holds the same flags
+as keys; a variable below hides the file's value of its setting (:data:`NETWORK_ENV_VARS`).
+Environment variables:
 
 =======================  ==============================================  ========================
 variable                 meaning                                         default
@@ -354,6 +357,26 @@ def _warn_insecure(settings: NetworkSettings) -> None:
         "isolated test machine (see docs/SECURITY.md).",
         settings.mode, ",".join((*settings.connect, *settings.listen)) or "(no endpoints)",
     )
+
+
+_TLS_VARS = ("REHAB_TLS_CA", "REHAB_TLS_CERT", "REHAB_TLS_KEY")
+
+#: The variables that override each network flag's ``dest`` (:meth:`NetworkSettings.from_env`
+#: reads them when the flag is missing). The TLS files are one set: any of the three variables
+#: overrides all three, as ``from_env`` never mixes flags and environment for them.
+NETWORK_ENV_VARS: dict[str, tuple[str, ...]] = {
+    "mode": ("REHAB_ZENOH_MODE",),
+    "connect": ("REHAB_ZENOH_CONNECT",),
+    "listen": ("REHAB_ZENOH_LISTEN",),
+    "multicast_scouting": ("REHAB_ZENOH_MULTICAST",),
+    "prefix": ("REHAB_PREFIX",),
+    "rt_queue_size": ("REHAB_ZENOH_RT_QUEUE",),
+    "lease_ms": ("REHAB_ZENOH_LEASE_MS",),
+    "tls_ca": _TLS_VARS,
+    "tls_cert": _TLS_VARS,
+    "tls_key": _TLS_VARS,
+    "insecure": ("REHAB_INSECURE",),
+}
 
 
 def add_network_arguments(parser: argparse.ArgumentParser) -> None:
