@@ -1,7 +1,7 @@
 """The files a clinic installs (``deploy/``) cannot rot: every settings file, its commented-out
 examples included, loads through the services' own reader and names only real flags; every
 systemd unit starts a real ``rehab`` job with real flags and a shipped settings file, with a
-restart policy, a dedicated user and the same hardening."""
+restart policy, a dedicated user and the same hardening; the README's deployment commands parse."""
 
 from __future__ import annotations
 
@@ -151,6 +151,30 @@ def test_the_units_harden_alike_and_keep_their_state_where_the_settings_say():
         (state,) = unit_entries(DEPLOY / "server" / unit)["Service"]["StateDirectory"]
         value = Path(tomllib.loads((DEPLOY / "server" / settings).read_text())[key])
         assert Path("/var/lib") / state in (value, value.parent), "ProtectSystem=strict: only it is writable"
+
+
+def readme_deploy_commands() -> list[list[str]]:
+    """The ``rehab ...`` commands in the README's "Deploying across a clinic" code blocks."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## Deploying across a clinic", 1)[1].split("\n## ", 1)[0]
+    commands = []
+    for block in re.findall(r"```sh\n(.*?)```", section, re.S):
+        for line in block.splitlines():
+            words = shlex.split(line, comments=True)
+            starts = [i for i, word in enumerate(words) if word == REHAB or (i == 0 and word == "rehab")]
+            if starts:
+                commands.append(words[starts[0] + 1:])
+    return commands
+
+
+def test_every_rehab_command_of_the_deployment_section_parses():
+    commands = readme_deploy_commands()
+    assert len(commands) >= 7
+    for argv in commands:
+        build_parser(argv).parse_args(argv)  # unknown job or flag: SystemExit
+        if "--config" in argv:
+            name = Path(argv[argv.index("--config") + 1]).name
+            assert list(DEPLOY.glob(f"*/{name}")), f"README names {name}, not shipped"
 
 
 def test_the_shipped_router_file_with_flags_for_the_certificates_prints_its_access_control(tmp_path):
