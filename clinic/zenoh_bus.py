@@ -37,9 +37,9 @@ from clinic import wire_mapping as wm
 from clinic.telemetry import Decimator
 from wire.errors import InvalidIdError
 from wire.keys import Keys, validate_id
-from wire.state_batch import StateBatch
-from wire.messages import (DecodeCounters, DeviceStatus, FaultEvent, HapticState, ServiceStatus,
-                           SessionEvent, StateFlags)
+from wire.state_batch import HapticState, StateBatch
+from wire.messages import (DecodeCounters, DeviceStatus, FaultEvent, ServiceStatus, SessionEvent,
+                           StateFlags)
 from wire.rpc import PeerUnavailable, RemoteError, call
 
 __all__ = ["ZenohBus"]

@@ -1,8 +1,9 @@
 """The wire contract of the rehab system: key expressions, messages and codecs, QoS, network.
 
-Every service imports these and nothing else defines a key or a payload layout::
+Every service imports these and nothing else defines a key or a payload layout (the layouts are
+listed in :mod:`wire.messages`, the keys in :mod:`wire.keys`)::
 
-    from wire import Keys, HapticState, ForceCommand, encode, decode, DecodeCounters
+    from wire import Keys, StateBatch, ForceCommand, encode, decode, DecodeCounters
 """
 
 from wire.errors import (
@@ -33,7 +34,6 @@ from wire.messages import (
     DeviceStatus,
     FaultEvent,
     ForceCommand,
-    HapticState,
     ModelAnnouncement,
     ModelBlob,
     ServiceStatus,
@@ -43,9 +43,8 @@ from wire.messages import (
     decode,
     encode,
     encode_command,
-    encode_state,
 )
-from wire.state_batch import COLUMNS, StateBatch, decode_states, encode_batch
+from wire.state_batch import COLUMNS, HapticState, StateBatch, decode_states, encode_batch
 
 # The network layer and request/reply load zenoh: imported on first use only, so a pure core
 # that needs two flag enums or a codec (gateway.safety, assist.controller) never loads zenoh.
@@ -74,7 +73,7 @@ __all__ = [
     "KINDS", "MESSAGE_TYPES", "SCHEMA_VERSION", "ZERO3", "CommandFlags", "ControlReply",
     "ControlRequest", "DecodeCounters", "DeviceStatus", "FaultEvent", "ForceCommand",
     "HapticState", "ModelAnnouncement", "ModelBlob", "ServiceStatus", "SessionEvent",
-    "StateFlags", "TrialRecord", "decode", "encode", "encode_command", "encode_state",
+    "StateFlags", "TrialRecord", "decode", "encode", "encode_command",
     "COLUMNS", "StateBatch", "decode_states", "encode_batch",
     "NetworkSettings", "add_network_arguments", "validate_endpoint",
     "PeerUnavailable", "RemoteError", "RpcError", "call", "serve_control",

@@ -110,7 +110,7 @@ def role_grants(role: str, keys: Keys) -> tuple[Grant, ...]:
         raise ValueError(f"role {role!r} needs Keys with a device_id")
     if role == "gateway":  # gateway/service.py
         return (
-            Grant("publish", keys.state, "1 kHz HapticState / StateBatch"),
+            Grant("publish", keys.state, "StateBatch: every 1 kHz sample"),
             Grant("publish", keys.session, "trial_started / trial_ended / phase events"),
             Grant("publish", keys.status, "DeviceStatus counters"),
             Grant("publish", keys.fault, "FaultEvent"),

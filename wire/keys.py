@@ -2,8 +2,8 @@
 
 Layout (``{p}`` = prefix, default ``rehab``; ``{dev}`` = device id)::
 
-    {p}/device/{dev}/state               HapticState, 1 kHz, express/REAL_TIME/DROP
-    {p}/device/{dev}/command             ForceCommand, 1 kHz, express/REAL_TIME/DROP
+    {p}/device/{dev}/state               StateBatch (every 1 kHz sample), express/REAL_TIME/DROP
+    {p}/device/{dev}/command             ForceCommand (one per StateBatch), express/REAL_TIME/DROP
     {p}/device/{dev}/session             SessionEvent (trial_started / trial_ended / phase)
     {p}/device/{dev}/status              DeviceStatus counters, ~2 Hz
     {p}/device/{dev}/fault               FaultEvent
@@ -76,7 +76,7 @@ class Keys:
     # -- device streams ------------------------------------------------------------------
     @property
     def state(self) -> str:
-        """HapticState stream."""
+        """The state stream (StateBatch)."""
         return self._dev("state")
 
     @property

@@ -1,23 +1,24 @@
-"""Message types of the rehab system and their msgpack codecs.
+"""The message types of the rehab system and their msgpack codecs: the wire contract.
 
 Every message carries a schema version, a kind tag, a sequence number ``seq`` (uint64) and a
-send time ``stamp_ns`` (uint64, the sender's ``time.time_ns()``).
+send time ``stamp_ns`` (uint64, the sender's ``time.time_ns()``). :data:`MESSAGE_TYPES` lists
+them all (the key each travels on is in :mod:`wire.keys`). Two encodings:
 
-Two encodings:
+* The fast messages use a FIXED LIST LAYOUT, a msgpack array whose position gives the field::
 
-* The 1 kHz messages (:class:`HapticState`, :class:`ForceCommand`) use a FIXED LIST LAYOUT, a
-  msgpack array whose position gives the field, with 3-vectors as nested arrays of 3 floats::
-
-      HapticState  = [1, "state", seq, stamp_ns, device_time_s, trial_id, trial_time_s,
-                      position_m[3], velocity_m_s[3], acceleration_m_s2[3], force_n[3],
-                      applied_force_n[3], assist_force_n[3], flags]             (14 items)
+      StateBatch   = [1, "states", seq, stamp_ns, trial_id, n, rows]              (7 items)
       ForceCommand = [1, "command", seq, stamp_ns, sender, device_id, trial_id, task,
                       state_seq, force_n[3], flags, model_version, hold_s]      (13 items)
 
+  ``StateBatch`` (:mod:`wire.state_batch`) carries every 1 kHz device sample since the previous
+  message as ``n`` rows of 22 float64 (``rows`` a bin, :data:`wire.state_batch.COLUMNS` order);
+  a consumer reads each row as a :class:`~wire.state_batch.HapticState`, which is a view and is
+  never sent on its own. ``ForceCommand`` carries its 3-vector as a nested array of 3 floats.
   (ZENOH_NOTES: a list costs ~0.7/0.35 µs to pack/unpack against ~1.0/1.7 µs for a dict; a
-  struct frame would be ~0.35/0.22 µs but its validation could not reject a bool or a str in
-  place of a float — it cannot carry one — and every other service would need the layout by
-  heart. Measured here in ``tests/contract/test_codec_speed.py``.)
+  struct frame would be cheaper but its validation could not reject a bool or a str in place of
+  a float — it cannot carry one — and every other service would need the layout by heart.
+  Measured in ``tests/contract/test_codec_speed.py``. The batch is a struct frame inside msgpack
+  because its rows are the gateway's own record rows, checked finite on decode.)
 
 * The low-rate messages are msgpack maps ``{"v": 1, "k": kind, "seq": .., "stamp_ns": .., ...}``
   with every field required (but those a kind lists in ``OPTIONAL``, added later: absent, they
@@ -27,191 +28,42 @@ Two encodings:
 a :class:`~wire.errors.DecodeError` whose ``reason`` names the defect. Loops use
 :meth:`DecodeCounters.try_decode`, which returns ``None`` and counts instead of raising.
 """
-
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Callable, ClassVar, TypeVar
 
-import msgpack
-
-from wire.flags import CommandFlags, StateFlags  # noqa: F401 - re-exported (the flags travel in these messages)
+from wire.codec import (  # noqa: F401 - SCHEMA_VERSION, ZERO3 re-exported (part of the contract)
+    SCHEMA_VERSION,
+    SUPPORTED_VERSIONS,
+    ZERO3,
+    Vec3,
+    _check_header,
+    _float,
+    _new,
+    _packb,
+    _uint,
+    _unpack,
+    _vec3,
+)
 from wire.errors import (
     DecodeError,
     InvalidValue,
     MalformedPayload,
-    NonFinite,
     OversizedPayload,
     UnknownVersion,
     WrongFieldType,
     WrongKind,
     WrongLength,
 )
+from wire.flags import CommandFlags, StateFlags  # noqa: F401 - re-exported (the flags travel in these messages)
+from wire.state_batch import StateBatch
 
-SCHEMA_VERSION = 1
-SUPPORTED_VERSIONS = frozenset({1})
-_UINT64_MAX = 2**64 - 1
 _JSON_DEPTH = 6
 
-Vec3 = tuple[float, float, float]
-ZERO3: Vec3 = (0.0, 0.0, 0.0)
-
 
 # ---------------------------------------------------------------------------------------------
-# low-level helpers
-
-
-def _as_bytes(payload: Any) -> bytes:
-    if type(payload) is bytes:
-        return payload
-    if isinstance(payload, (bytearray, memoryview)):
-        return bytes(payload)
-    to_bytes = getattr(payload, "to_bytes", None)  # zenoh.ZBytes
-    if to_bytes is not None and not isinstance(payload, int):
-        return to_bytes()
-    raise MalformedPayload(f"payload of type {type(payload).__name__}, expected bytes")
-
-
-def _unpack(payload: Any, max_bytes: int) -> Any:
-    data = _as_bytes(payload)
-    if len(data) > max_bytes:
-        raise OversizedPayload(f"{len(data)} bytes > max {max_bytes}")
-    if not data:
-        raise MalformedPayload("empty payload")
-    try:
-        return msgpack.unpackb(data, use_list=False, raw=False, strict_map_key=True)
-    except (ValueError, TypeError, msgpack.UnpackException, RecursionError) as exc:
-        # ValueError covers truncation, ExtraData (trailing bytes), FormatError, StackError
-        # and invalid UTF-8; TypeError an unhashable map key.
-        raise MalformedPayload(f"not a msgpack message: {type(exc).__name__}: {exc}") from None
-
-
-def _uint(value: Any, name: str) -> int:
-    if type(value) is not int:
-        raise WrongFieldType(f"{name}={value!r} ({type(value).__name__}), expected uint")
-    if value < 0 or value > _UINT64_MAX:
-        raise InvalidValue(f"{name}={value} outside uint64")
-    return value
-
-
-def _float(value: Any, name: str) -> float:
-    t = type(value)
-    if t is float:
-        if value - value != 0.0:  # NaN or ±inf
-            raise NonFinite(f"{name}={value!r}")
-        return value
-    if t is int:
-        return float(value)
-    raise WrongFieldType(f"{name}={value!r} ({t.__name__}), expected float")
-
-
-def _vec3(value: Any, name: str) -> Vec3:
-    if type(value) is not tuple:
-        raise WrongFieldType(f"{name} is {type(value).__name__}, expected array of 3 floats")
-    if len(value) != 3:
-        raise WrongLength(f"{name} has {len(value)} elements, expected 3")
-    x, y, z = value
-    if type(x) is float and type(y) is float and type(z) is float:
-        s = x + y + z
-        # s - s is 0.0 for any finite sum; confirm per element (a huge finite sum can overflow)
-        if s - s != 0.0 and not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
-            raise NonFinite(f"{name}={value!r}")
-        return value
-    return (_float(x, name), _float(y, name), _float(z, name))
-
-
-def _check_header(obj: tuple, kind: str, length: int) -> None:
-    if len(obj) < 2:
-        raise WrongLength(f"array of {len(obj)} items, expected {length}")
-    version, got_kind = obj[0], obj[1]
-    if got_kind != kind:
-        raise WrongKind(f"kind {got_kind!r}, expected {kind!r}")
-    if type(version) is not int or version not in SUPPORTED_VERSIONS:
-        raise UnknownVersion(f"schema version {version!r}, supported {sorted(SUPPORTED_VERSIONS)}")
-    if len(obj) != length:
-        raise WrongLength(f"{kind} array of {len(obj)} items, expected {length}")
-
-
-_new = object.__new__
-_packb = msgpack.packb
-
-
-# ---------------------------------------------------------------------------------------------
-# 1 kHz messages (fixed list layout)
-
-
-@dataclass(frozen=True)
-class HapticState:
-    """One device sample, published every cycle (1 kHz).
-
-    Vectors are (3,) in the device's base frame (x, y, z), SI units. ``force_n`` is the force
-    the HAND applies to the robot (force sensor); ``applied_force_n`` the total robot force
-    actually applied (task impedance + assist, after safety); ``assist_force_n`` the assist part
-    actually applied after the watchdog and limits. ``trial_id`` is 0 when no trial runs.
-    """
-
-    seq: int
-    stamp_ns: int
-    device_time_s: float
-    trial_id: int
-    trial_time_s: float
-    position_m: Vec3
-    velocity_m_s: Vec3
-    acceleration_m_s2: Vec3
-    force_n: Vec3
-    applied_force_n: Vec3
-    assist_force_n: Vec3
-    flags: int = 0
-
-    KIND: ClassVar[str] = "state"
-    MAX_BYTES: ClassVar[int] = 512
-    LENGTH: ClassVar[int] = 14
-
-    def _to_wire(self) -> bytes:
-        return encode_state(
-            self.seq, self.stamp_ns, self.device_time_s, self.trial_id, self.trial_time_s,
-            _vlist(self.position_m), _vlist(self.velocity_m_s), _vlist(self.acceleration_m_s2),
-            _vlist(self.force_n), _vlist(self.applied_force_n), _vlist(self.assist_force_n),
-            int(self.flags),
-        )  # fmt: skip
-
-    @classmethod
-    def _from_wire(cls, payload: Any) -> "HapticState":
-        obj = _unpack(payload, cls.MAX_BYTES)
-        if type(obj) is not tuple:
-            raise MalformedPayload(f"top level is {type(obj).__name__}, expected array")
-        _check_header(obj, cls.KIND, cls.LENGTH)
-        _, _, seq, stamp, dev_t, trial, trial_t, p, v, a, f, ap, asf, flags = obj
-        msg = _new(cls)
-        msg.__dict__.update(
-            seq=_uint(seq, "seq"),
-            stamp_ns=_uint(stamp, "stamp_ns"),
-            device_time_s=_float(dev_t, "device_time_s"),
-            trial_id=_uint(trial, "trial_id"),
-            trial_time_s=_float(trial_t, "trial_time_s"),
-            position_m=_vec3(p, "position_m"),
-            velocity_m_s=_vec3(v, "velocity_m_s"),
-            acceleration_m_s2=_vec3(a, "acceleration_m_s2"),
-            force_n=_vec3(f, "force_n"),
-            applied_force_n=_vec3(ap, "applied_force_n"),
-            assist_force_n=_vec3(asf, "assist_force_n"),
-            flags=_uint(flags, "flags"),
-        )
-        return msg
-
-
-def encode_state(
-    seq: int, stamp_ns: int, device_time_s: float, trial_id: int, trial_time_s: float,
-    position_m: Any, velocity_m_s: Any, acceleration_m_s2: Any, force_n: Any,
-    applied_force_n: Any, assist_force_n: Any, flags: int,
-) -> bytes:  # fmt: skip
-    """Hot-path encoder of a HapticState: vectors are lists/tuples of 3 Python floats."""
-    return _packb(
-        [SCHEMA_VERSION, "state", seq, stamp_ns, device_time_s, trial_id, trial_time_s,
-         position_m, velocity_m_s, acceleration_m_s2, force_n, applied_force_n, assist_force_n,
-         flags]
-    )  # fmt: skip
+# the command (fixed list layout; the state stream is wire.state_batch)
 
 
 @dataclass(frozen=True)
@@ -722,11 +574,11 @@ class TrialRecord(_MapMessage):
 # public codec API
 
 Message = (
-    HapticState | ForceCommand | SessionEvent | DeviceStatus | FaultEvent | ModelAnnouncement
+    StateBatch | ForceCommand | SessionEvent | DeviceStatus | FaultEvent | ModelAnnouncement
     | ModelBlob | ControlRequest | ControlReply | ServiceStatus | TrialRecord
 )  # fmt: skip
 MESSAGE_TYPES: tuple[type, ...] = (
-    HapticState, ForceCommand, SessionEvent, DeviceStatus, FaultEvent, ModelAnnouncement,
+    StateBatch, ForceCommand, SessionEvent, DeviceStatus, FaultEvent, ModelAnnouncement,
     ModelBlob, ControlRequest, ControlReply, ServiceStatus, TrialRecord,
 )  # fmt: skip
 KINDS: dict[str, type] = {cls.KIND: cls for cls in MESSAGE_TYPES}

@@ -3,18 +3,18 @@
 The gateway renders, guards and records at 1 kHz, but publishes at a lower rate (default
 250 Hz: 4 samples per message); a message carries *every* sample since the previous one, so a
 recorder sees each sample exactly once and can check the sequence for gaps. A batch of one is
-the per-sample (1 kHz round trip) mode. Layout, a msgpack array::
-
-    StateBatch = [1, "states", seq, stamp_ns, trial_id, n, rows]            (7 items)
-
-``seq`` is the message counter, ``stamp_ns`` the gateway's wall clock at send, ``trial_id`` the
-trial every row belongs to (a batch never spans two trials; 0: none), ``rows`` a bin of
-``n × 22`` little-endian float64 in :data:`COLUMNS` order — the very row the gateway writes to
-its trial record, so the sample goes from the loop to the wire with one ``pack_into`` and no
-other representation change. Integers (seq, flags) travel as exact doubles (< 2**53).
+the per-sample (1 kHz round trip) mode. Its layout is listed with the other messages' in
+:mod:`wire.messages`: ``seq`` is the message counter, ``stamp_ns`` the gateway's wall clock at
+send, ``trial_id`` the trial every row belongs to (a batch never spans two trials; 0: none),
+``rows`` a bin of ``n × 22`` little-endian float64 in :data:`COLUMNS` order — the very row the
+gateway writes to its trial record, so the sample goes from the loop to the wire with one
+``pack_into`` and no other representation change. Integers (seq, flags) travel as exact doubles (< 2**53).
 
 The decoder refuses a batch whose rows are not finite, whose sample numbers do not increase
 by exactly one, or whose flags are not non-negative integers.
+
+A consumer reads a row as a :class:`HapticState`, the one device sample in named fields; it is
+a view of a row and never travels on its own (there is no per-sample message).
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ import struct
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from wire.codec import SCHEMA_VERSION, Vec3, _check_header, _new, _packb, _uint, _unpack
 from wire.errors import InvalidValue, MalformedPayload, NonFinite, WrongFieldType, WrongLength
-from wire.messages import HapticState, _check_header, _packb, _uint, _unpack
 
 COLUMNS: tuple[str, ...] = (
     "seq", "device_time_s", "trial_time_s",
@@ -40,7 +40,30 @@ COLUMNS: tuple[str, ...] = (
 ROW = struct.Struct("<22d")
 MAX_ROWS = 64  # 64 ms at 1 kHz: a batch is never longer than the watchdog could wait for
 _ROWS = [struct.Struct(f"<{k * 22}d") for k in range(MAX_ROWS + 1)]  # compiled once per size
-_new = object.__new__
+
+
+@dataclass(frozen=True)
+class HapticState:
+    """One device sample (1 kHz): a row of a :class:`StateBatch` in named fields.
+
+    Vectors are (3,) in the device's base frame (x, y, z), SI units. ``force_n`` is the force
+    the HAND applies to the robot (force sensor); ``applied_force_n`` the total robot force
+    actually applied (task impedance + assist, after safety); ``assist_force_n`` the assist part
+    actually applied after the watchdog and limits. ``trial_id`` is 0 when no trial runs.
+    """
+
+    seq: int
+    stamp_ns: int
+    device_time_s: float
+    trial_id: int
+    trial_time_s: float
+    position_m: Vec3
+    velocity_m_s: Vec3
+    acceleration_m_s2: Vec3
+    force_n: Vec3
+    applied_force_n: Vec3
+    assist_force_n: Vec3
+    flags: int = 0
 
 
 @dataclass(frozen=True)
@@ -128,7 +151,7 @@ class StateBatch:
 
 def encode_batch(seq: int, stamp_ns: int, trial_id: int, n: int, rows: bytes) -> bytes:
     """Hot-path encoder: ``rows`` is ``n × 22`` float64 already packed (:data:`ROW`)."""
-    return _packb([1, "states", seq, stamp_ns, trial_id, n, rows])
+    return _packb([SCHEMA_VERSION, "states", seq, stamp_ns, trial_id, n, rows])
 
 
 def decode_states(payload: Any) -> list[HapticState]:

@@ -16,37 +16,37 @@ from wire import (
     DeviceStatus,
     FaultEvent,
     ForceCommand,
-    HapticState,
     ModelAnnouncement,
     ModelBlob,
     ServiceStatus,
     SessionEvent,
+    StateBatch,
     StateFlags,
     TrialRecord,
     decode,
     encode,
+    encode_batch,
     encode_command,
-    encode_state,
 )
-from wire.messages import MESSAGE_TYPES
+from wire.messages import KINDS, MESSAGE_TYPES
+from wire.state_batch import ROW
 
 V = (0.1, -0.2, 0.3)
 
 
-def state(**kw) -> HapticState:
-    base = dict(
-        seq=7, stamp_ns=1_700_000_000_000_000_000, device_time_s=1.25, trial_id=3,
-        trial_time_s=0.5, position_m=V, velocity_m_s=(1.0, 2.0, 3.0),
-        acceleration_m_s2=(0.0, 0.0, -9.81), force_n=(4.0, 5.0, 6.0),
-        applied_force_n=(-1.0, 0.0, 1.0), assist_force_n=(0.5, 0.0, 0.0),
-        flags=int(StateFlags.TRIAL_ACTIVE | StateFlags.ASSIST_ENABLED),
-    )  # fmt: skip
-    base.update(kw)
-    return HapticState(**base)
+def batch(n: int = 4, first: int = 7) -> StateBatch:
+    """``n`` consecutive samples of a running, assisted trial (the state stream's message)."""
+    flags = float(StateFlags.TRIAL_ACTIVE | StateFlags.ASSIST_ENABLED)
+    values = []
+    for i in range(n):
+        values += [first + i, 1.25 + 1e-3 * i, 0.5 + 1e-3 * i, *V, 1.0, 2.0, 3.0, 0.0, 0.0, -9.81,
+                   4.0, 5.0, 6.0, -1.0, 0.0, 1.0, 0.5, 0.0, 0.0, flags]  # fmt: skip
+    return StateBatch(seq=3, stamp_ns=1_700_000_000_000_000_000, trial_id=3, n=n,
+                      values=tuple(float(v) for v in values))  # fmt: skip
 
 
 SAMPLES = [
-    state(),
+    batch(),
     ForceCommand(seq=9, stamp_ns=123, state_seq=7, force_n=V, flags=int(CommandFlags.SATURATED),
                  model_version=4, device_id="hd2-1", trial_id=3, task="door", sender=2**63 - 1,
                  hold_s=0.008),
@@ -78,6 +78,11 @@ def test_every_message_type_has_a_sample():
     assert {type(m) for m in SAMPLES} == set(MESSAGE_TYPES)
 
 
+def test_every_kind_names_one_type_and_the_state_stream_is_a_registered_message():
+    assert len(KINDS) == len(MESSAGE_TYPES) and KINDS["states"] is StateBatch
+    assert "state" not in KINDS  # no per-sample message: a sample travels in a StateBatch
+
+
 @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
 def test_round_trip(msg):
     payload = encode(msg)
@@ -94,16 +99,14 @@ def test_round_trip_accepts_zbytes_like_payloads():
         def to_bytes(self):
             return self.b
 
-    assert decode(ZBytesLike(encode(SAMPLES[0])), HapticState) == SAMPLES[0]
+    assert decode(ZBytesLike(encode(SAMPLES[0])), StateBatch) == SAMPLES[0]
     assert decode(bytearray(encode(SAMPLES[1])), ForceCommand) == SAMPLES[1]
 
 
 def test_hot_path_encoders_match_dataclass_encoding():
-    s = state()
-    assert encode_state(s.seq, s.stamp_ns, s.device_time_s, s.trial_id, s.trial_time_s,
-                        list(s.position_m), list(s.velocity_m_s), list(s.acceleration_m_s2),
-                        list(s.force_n), list(s.applied_force_n), list(s.assist_force_n),
-                        s.flags) == encode(s)  # fmt: skip
+    b = SAMPLES[0]
+    rows = b"".join(ROW.pack(*b.values[i:i + 22]) for i in range(0, len(b.values), 22))
+    assert encode_batch(b.seq, b.stamp_ns, b.trial_id, b.n, rows) == encode(b)
     c = SAMPLES[1]
     assert encode_command(c.seq, c.stamp_ns, c.state_seq, list(c.force_n), c.flags,
                           c.model_version, c.device_id, c.trial_id, c.task, c.sender,
@@ -142,8 +145,8 @@ def test_command_with_valid_non_ascii_ids_of_128_characters_is_accepted():
 
 def test_numpy_vectors_are_encoded_as_floats():
     np = pytest.importorskip("numpy")
-    s = state(position_m=np.array([1, 2, 3]))
-    assert decode(encode(s), HapticState).position_m == (1.0, 2.0, 3.0)
+    c = ForceCommand(seq=1, stamp_ns=2, state_seq=3, force_n=np.array([1, 2, 3]))
+    assert decode(encode(c), ForceCommand).force_n == (1.0, 2.0, 3.0)
 
 
 def test_ints_in_float_fields_are_accepted_as_floats():
@@ -154,14 +157,6 @@ def test_ints_in_float_fields_are_accepted_as_floats():
 
 
 # --- malformed fixed-layout payloads ------------------------------------------------------
-
-def _state_list(**overrides):
-    lst = [1, "state", 7, 8, 1.0, 0, 0.0, [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3,
-           [0.0] * 3, [0.0] * 3, 0]  # fmt: skip
-    for idx, value in overrides.items():
-        lst[int(idx[1:])] = value
-    return msgpack.packb(lst)
-
 
 # [1, "command", seq, stamp_ns, sender, device_id, trial_id, task, state_seq, force_n[3], flags,
 #  model_version, hold_s]: i4 sender, i5 device_id, i6 trial_id, i7 task, i8 state_seq, i9 force,
@@ -179,47 +174,26 @@ def test_the_command_list_helper_is_a_valid_command():
         device_id="hd2-1", trial_id=4, task="door", sender=9, hold_s=0.008)  # fmt: skip
 
 
-MALFORMED = [
+# The header and field checks are wire.codec's, shared with the state stream (whose own cases are
+# in test_state_batch.py): every defect of a fixed-layout message, shown on the command.
+COMMAND_MALFORMED = [
     ("garbage", b"\xc1\xc1\xc1garbage", "malformed"),
     ("empty", b"", "malformed"),
-    ("truncated", encode(SAMPLES[0])[:-5], "malformed"),
-    ("trailing bytes", encode(SAMPLES[0]) + b"\x00", "malformed"),
-    ("not an array", msgpack.packb({"v": 1, "k": "state"}), "malformed"),
+    ("truncated", encode(SAMPLES[1])[:-5], "malformed"),
+    ("trailing bytes", encode(SAMPLES[1]) + b"\x00", "malformed"),
+    ("a map", msgpack.packb({"v": 1, "k": "command"}), "malformed"),
     ("scalar", msgpack.packb(42), "malformed"),
-    ("wrong kind", encode(SAMPLES[1]), "wrong_kind"),
-    ("unknown version", _state_list(i0=99), "unknown_version"),
-    ("version as str", _state_list(i0="1"), "unknown_version"),
-    ("too short", msgpack.packb([1, "state", 7, 8]), "wrong_length"),
-    ("too long", msgpack.packb([1, "state", 7, 8, 1.0, 0, 0.0] + [[0.0] * 3] * 6 + [0, 0]),
-     "wrong_length"),
-    ("vector of 2", _state_list(i7=[0.0, 0.0]), "wrong_length"),
-    ("vector of 4", _state_list(i10=[0.0] * 4), "wrong_length"),
-    ("NaN in vector", _state_list(i8=[0.0, math.nan, 0.0]), "non_finite"),
-    ("inf in vector", _state_list(i9=[math.inf, 0.0, 0.0]), "non_finite"),
-    ("-inf scalar", _state_list(i4=-math.inf), "non_finite"),
-    ("NaN scalar", _state_list(i6=math.nan), "non_finite"),
-    ("str in vector", _state_list(i11=["1.0", 0.0, 0.0]), "wrong_type"),
-    ("bool in vector", _state_list(i12=[True, 0.0, 0.0]), "wrong_type"),
-    ("None scalar", _state_list(i4=None), "wrong_type"),
-    ("vector as scalar", _state_list(i7=1.0), "wrong_type"),
-    ("float seq", _state_list(i2=1.5), "wrong_type"),
-    ("bool seq", _state_list(i2=True), "wrong_type"),
-    ("negative seq", _state_list(i2=-1), "invalid_value"),
-    ("negative trial id", _state_list(i5=-3), "invalid_value"),
-    ("oversized", b"\x91" + b"\x00" * 600, "oversized"),
-]  # fmt: skip
-
-
-@pytest.mark.parametrize("payload,reason", [(p, r) for _, p, r in MALFORMED],
-                         ids=[name for name, _, _ in MALFORMED])  # fmt: skip
-def test_malformed_state_rejected_with_reason(payload, reason):
-    with pytest.raises(DecodeError) as info:
-        decode(payload, HapticState)
-    assert info.value.reason == reason, str(info.value)
-
-
-COMMAND_MALFORMED = [
-    ("state sent as command", encode(SAMPLES[0]), "wrong_kind"),
+    ("states sent as command", encode(SAMPLES[0]), "wrong_kind"),
+    ("version as str", _command_list(i0="1"), "unknown_version"),
+    ("too short", msgpack.packb([1, "command", 7, 8]), "wrong_length"),
+    ("one item", msgpack.packb([1]), "wrong_length"),
+    ("force of 4", _command_list(i9=[0.0] * 4), "wrong_length"),
+    ("force as scalar", _command_list(i9=1.0), "wrong_type"),
+    ("None in force", _command_list(i9=[None, 0.0, 0.0]), "wrong_type"),
+    ("-inf in force", _command_list(i9=[0.0, -math.inf, 0.0]), "non_finite"),
+    ("float seq", _command_list(i2=1.5), "wrong_type"),
+    ("bool seq", _command_list(i2=True), "wrong_type"),
+    ("negative seq", _command_list(i2=-1), "invalid_value"),
     ("NaN force", _command_list(i9=[math.nan, 0.0, 0.0]), "non_finite"),
     ("inf force", _command_list(i9=[0.0, 0.0, math.inf]), "non_finite"),
     ("str force", _command_list(i9="force"), "wrong_type"),

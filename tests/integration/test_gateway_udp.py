@@ -20,14 +20,7 @@ from gateway.udp_bridge import (
     STATE_MAGIC, FakeHD2Peer, UdpDevice, pack_command, pack_state,
 )  # fmt: skip
 from tests.integration.conftest import wait_for
-from wire import FaultEvent, HapticState, Keys, decode, rpc
-
-try:  # the state key carries batches of samples (wire.state_batch) once that lands
-    from wire.state_batch import decode_states
-except ImportError:  # one HapticState per message
-
-    def decode_states(payload: bytes) -> list[HapticState]:
-        return [decode(payload, HapticState)]
+from wire import FaultEvent, Keys, decode, decode_states, rpc
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
