@@ -7,8 +7,10 @@ blob fetched by that id. Before anything is fetched or prepared:
    the key the learner serves that version on (so a forged one never makes the assist query a
    key of the forger's choosing);
 2. :func:`check_blob` — the blob names the same task, id and version, carries a valid signature
-   of its own, and its bytes hash to the signed id (``learner.model_package``), the package
-   inside being of the announced task.
+   of its own, and the package's content (its hashed body: task, axes, Γ/Ψ, the model's arrays
+   and settings) hashes to the signed id (``learner.model_package``), the package being of the
+   announced task. The package's provenance travels outside that hash, so it is not vouched for:
+   the intake hands on only the package's content, and the assist never sees the provenance.
 
 Each refusal is a :class:`ModelRefused` whose ``reason`` the service counts (``unsigned``,
 ``bad_signature``, ``mismatch``, ``tampered``, ``bad_package``); the caller keeps its last good
@@ -63,7 +65,8 @@ def check_announcement(ann: ModelAnnouncement, verifier: ModelVerifier, keys: Ke
 
 
 def check_blob(ann: ModelAnnouncement, blob: ModelBlob, verifier: ModelVerifier) -> ModelPackage:
-    """The package inside ``blob`` if it is exactly the version ``ann`` announced."""
+    """The signed content of the package inside ``blob`` (no provenance), if it is exactly the
+    version ``ann`` announced."""
     if (blob.task, blob.model_id, blob.version) != (ann.task, ann.model_id, ann.version):
         raise ModelRefused("mismatch", f"fetched v{blob.version} {blob.model_id[:12]} of {blob.task!r}, but "
                                        f"v{ann.version} {ann.model_id[:12]} of {ann.task!r} was announced")
@@ -79,7 +82,7 @@ def check_blob(ann: ModelAnnouncement, blob: ModelBlob, verifier: ModelVerifier)
                                        f"{ann.model_id[:12]}")  # fmt: skip
     if package.task != ann.task:
         raise ModelRefused("mismatch", f"package is a model of {package.task!r}, announced for {ann.task!r}")
-    return package
+    return package.content()  # the signed part only: the unsigned provenance stops here
 
 
 def verifier_for(keys: Sequence[Ed25519PublicKey], secure_bus: bool) -> ModelVerifier:

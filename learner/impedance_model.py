@@ -50,7 +50,8 @@ class ImpedanceModel(BaseEstimator):
     :meth:`fit` or :meth:`from_bytes`: ``weights_`` (K,), ``means_`` (K, D), ``covariances_``
     (K, D, D) with D = p + q + 1 in the order ``[force (p), hand (q), time]``, ``n_components_``,
     ``p_``, ``q_``, ``time_range_s_`` (lo, hi), ``selection_scores_`` {K: BIC} and
-    ``provenance_`` (trials, sizes, timings, library versions).
+    ``provenance_`` (trials, sizes, timings, library versions: kept with the model but not part
+    of :attr:`model_id`).
 
     ``mixture_covariance`` is ``"total"`` (exact law of total covariance, default) or
     ``"weighted_squares_approximation"`` (Σ ϖ_i² Σ̂_i). ``support_levels`` (χ² levels) and
@@ -319,7 +320,8 @@ class ImpedanceModel(BaseEstimator):
 
     @property
     def model_id(self) -> str:
-        """sha256 hex of the canonical payload: the identity of this model version."""
+        """sha256 hex of the canonical payload (arrays, settings, state; not ``provenance_``): the
+        model's content id, the same for two identical fits whenever and wherever they ran."""
         self.to_bytes()
         return self._blob[1]
 

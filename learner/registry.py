@@ -2,7 +2,7 @@
 
 Layout under ``root``::
 
-    versions/<task>/<version_id>.pkg     the ModelPackage bytes (content-addressed, never rewritten)
+    versions/<task>/<version_id>.pkg     the ModelPackage bytes (addressed by content, never rewritten)
     versions/<task>/<version_id>.json    metadata (version number, created-at, K, trials, ...)
     current/<task>.json                  {"history": [version_id, ...]} — the last is current
 
@@ -80,7 +80,8 @@ class ModelRegistry:
         return self.root / "versions" / self._check_task(task)
 
     def add(self, package: ModelPackage, metadata: dict | None = None) -> ModelVersion:
-        """Store a package as a new immutable version (idempotent for identical bytes)."""
+        """Store a package as a new immutable version. One with a stored version's content id (an
+        identical fit, whatever its provenance) is that version: its first record is kept."""
         blob = package.to_bytes()
         version_id = version_id_of(blob)
         task = self._check_task(package.task)

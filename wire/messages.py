@@ -402,7 +402,7 @@ class ModelAnnouncement(_MapMessage):
     seq: int
     stamp_ns: int
     task: str
-    model_id: str  # hex content hash of the blob
+    model_id: str  # hex content hash of the package (its body: not its provenance)
     version: int  # monotonic per task, 1, 2, ...
     size_bytes: int
     n_components: int

@@ -3,9 +3,11 @@
 What is signed is the *statement* "version ``version`` of task ``task`` is the package whose
 content id is ``model_id``" — a msgpack array ``["rehab-model-signature", 1, task, model_id,
 version]`` (length-prefixed fields, so no two statements share bytes; the tag keeps the key from
-signing anything else). ``model_id`` is the sha256 of the package's exact canonical bytes
-(``learner.model_package``), so one signature binds the announcement's fields and the blob's
-bytes: a receiver checks the signature, then that the fetched bytes hash to the signed id.
+signing anything else). ``model_id`` is the sha256 of the package's canonical content — its body:
+task, axes, Γ/Ψ, the model's arrays and settings (``learner.model_package``) — so one signature
+binds the announcement's fields and everything the assist uses: a receiver checks the signature,
+then that the fetched body hashes to the signed id. The package's provenance (when, from which
+trials) travels beside the body, unsigned, and the assist drops it unread.
 Ed25519 signatures are deterministic, so the learner signs at announce time with whatever key it
 holds now — rotating the key re-signs every version at the next announcement, and no signature
 is stored beside a package.

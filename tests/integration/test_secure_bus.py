@@ -284,8 +284,6 @@ def test_a_forged_or_tampered_model_is_refused_counted_and_the_last_good_one_kep
     the learner's certificate — which the ACL lets announce and serve models — but not its
     signing key: a forged announcement and a tampered blob are refused and counted in the
     assist's status, which keeps the genuine version; the genuine next version is then taken."""
-    from dataclasses import replace
-
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
     from wire import ModelAnnouncement, ModelBlob, ServiceStatus, encode
@@ -293,7 +291,7 @@ def test_a_forged_or_tampered_model_is_refused_counted_and_the_last_good_one_kep
     from wire.model_signing import read_signing_key, sign_model
 
     good = door_package(0)
-    newer = replace(good, metadata={**good.metadata, "seed": 1})  # another version id, same model
+    newer = door_package(1)  # other demonstrations: another version id
     learner_key = read_signing_key(bus.pki.model_signing_key)
     blobs: dict[str, bytes] = {}
 

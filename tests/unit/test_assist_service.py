@@ -403,10 +403,12 @@ def door_packages():
     from learner.model_package import ModelPackage
     from learner.synthetic import door_demonstrations
 
-    demos = door_demonstrations(n_trials=2, seed=0, stiffness_n_m=200.0, damping_n_s_m=5.0)
-    blob = ImpedanceModel(n_components=3, random_state=0).fit(demos).to_bytes()
-    return [ModelPackage(task="door", axes=(0,), stiffness_n_m=200.0, damping_n_s_m=5.0, model_blob=blob,
-                         metadata={"n_components": 3, "note": n}) for n in ("v1", "v2")]  # fmt: skip
+    def fit(seed: int) -> bytes:  # other demonstrations: another model, another content id
+        demos = door_demonstrations(n_trials=2, seed=seed, stiffness_n_m=200.0, damping_n_s_m=5.0)
+        return ImpedanceModel(n_components=3, random_state=0).fit(demos).to_bytes()
+
+    return [ModelPackage(task="door", axes=(0,), stiffness_n_m=200.0, damping_n_s_m=5.0, model_blob=fit(seed),
+                         metadata={"n_components": 3, "note": f"v{seed + 1}"}) for seed in (0, 1)]  # fmt: skip
 
 
 @pytest.fixture

@@ -50,7 +50,22 @@ def test_the_learners_signed_version_is_taken():
     pkg = package()
     ann, blob = signed(pkg, 3)
     assert check_announcement(ann, VERIFIER, KEYS) == KEYS.model_version("door", pkg.version_id)
-    assert check_blob(ann, blob, VERIFIER) == pkg
+    taken = check_blob(ann, blob, VERIFIER)
+    assert taken == pkg.content() and taken.version_id == pkg.version_id
+    assert taken.metadata == {}  # the unsigned provenance stops at the intake
+
+
+def test_altered_provenance_passes_the_signature_and_is_dropped():
+    """Provenance is outside the signed content id: a blob whose provenance was rewritten in
+    transit is the signed version all the same, and the assist never sees the rewrite."""
+    import msgpack
+
+    pkg = package()
+    ann, blob = signed(pkg)
+    outer = msgpack.unpackb(blob.body, raw=False)
+    outer["provenance"]["metadata"] = {"note": "rewritten", "trials": ["someone else's"]}
+    taken = check_blob(ann, replace(blob, body=msgpack.packb(outer, use_bin_type=True)), VERIFIER)
+    assert taken == pkg.content() and taken.metadata == {}
 
 
 def test_a_forged_announcement_is_refused_before_anything_is_fetched():

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from learner import ImpedanceModel, ModelFormatError
 from learner.bench import random_mixture
-from learner.serialization import SCHEMA_VERSION, decode_model
+from learner.serialization import SCHEMA_VERSION, decode_model, join_provenance, split_provenance
 from learner.synthetic import cake_demonstrations
 
 
@@ -72,28 +72,95 @@ def test_truncated_blobs_rejected(fitted):
             ImpedanceModel.from_bytes(blob[:n])
 
 
-def test_flipped_bytes_rejected(fitted):
-    blob = fitted[1].to_bytes()
+def _same_model(a: ImpedanceModel, b: ImpedanceModel) -> bool:
+    return a.model_id == b.model_id and a.get_params() == b.get_params() and all(
+        np.array_equal(getattr(a, n), getattr(b, n)) for n in ("weights_", "means_", "covariances_"))
+
+
+def test_flipped_bytes_rejected_unless_they_only_touch_the_provenance(fitted):
+    """A flipped byte in the payload is always refused; one in the provenance (outside the hash)
+    can load, but only ever as the very same model: same id, settings and arrays."""
+    model = fitted[1]
+    blob = model.to_bytes()
+    payload = _envelope(blob)["payload"]
+    start = blob.index(payload)
     for i in range(0, len(blob), max(1, len(blob) // 97)):
         bad = bytearray(blob)
         bad[i] ^= 0x5A
-        with pytest.raises(ModelFormatError):
-            ImpedanceModel.from_bytes(bytes(bad))
+        if start <= i < start + len(payload):
+            with pytest.raises(ModelFormatError):
+                ImpedanceModel.from_bytes(bytes(bad))
+            continue
+        try:
+            loaded = ImpedanceModel.from_bytes(bytes(bad))
+        except ModelFormatError:
+            continue
+        assert _same_model(loaded, model) and loaded.provenance_ != model.provenance_
 
 
 def test_tampered_payload_hash_mismatch(fitted):
     envelope = _envelope(fitted[1].to_bytes())
     payload = msgpack.unpackb(envelope["payload"], raw=False)
-    payload["provenance"]["trial_ids"] = ["someone-else"]
+    payload["params"]["covariance_reg"] = 0.5
     envelope["payload"] = msgpack.packb(payload, use_bin_type=True)
     with pytest.raises(ModelFormatError, match="content hash mismatch"):
         ImpedanceModel.from_bytes(_repack(envelope))
 
 
+def test_tampered_provenance_changes_neither_the_id_nor_a_prediction(fitted):
+    demos, model = fitted
+    envelope = _envelope(model.to_bytes())
+    envelope["provenance"] = {**envelope["provenance"], "trial_ids": ["someone-else"], "created_at": "1970"}
+    loaded = ImpedanceModel.from_bytes(_repack(envelope))
+    assert loaded.provenance_["trial_ids"] == ["someone-else"]
+    assert _same_model(loaded, model)
+    h, t = demos[0].hand_position_m[::11], demos[0].elapsed_s[::11]
+    for a, b in zip(model.predict(h, t), loaded.predict(h, t)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_identical_fits_share_an_id_whenever_they_ran_and_other_data_does_not():
+    demos = cake_demonstrations(n_trials=3, n_samples=150, seed=5)
+    first = ImpedanceModel(k_range=(1, 3)).fit(demos, created_at="2026-01-01T00:00:00+00:00")
+    again = ImpedanceModel(k_range=(1, 3)).fit(demos, created_at="2026-06-30T23:59:59+00:00")
+    assert first.provenance_["created_at"] != again.provenance_["created_at"]
+    assert first.provenance_["fit_time_s"] != again.provenance_["fit_time_s"]
+    assert first.model_id == again.model_id and first.to_bytes() != again.to_bytes()
+    other = ImpedanceModel(k_range=(1, 3)).fit(cake_demonstrations(n_trials=3, n_samples=150, seed=6))
+    assert other.model_id != first.model_id
+    assert ImpedanceModel(k_range=(1, 3), covariance_reg=1e-4).fit(demos).model_id != first.model_id
+
+
+def test_the_content_without_provenance_is_the_same_model(fitted):
+    model = fitted[1]
+    content, provenance = split_provenance(model.to_bytes())
+    assert provenance == model.provenance_
+    loaded = ImpedanceModel.from_bytes(content)
+    assert _same_model(loaded, model) and loaded.provenance_ == {}
+    assert join_provenance(content, provenance) == model.to_bytes()
+
+
+def test_a_schema_1_blob_still_loads_under_its_old_id(fitted):
+    """Schema 1 hashed the provenance with the payload: a stored v1 model keeps its id."""
+    model = fitted[1]
+    envelope = _envelope(model.to_bytes())
+    payload = msgpack.unpackb(envelope["payload"], raw=False)
+    payload = {k: v for k, v in sorted({**payload, "provenance": envelope["provenance"]}.items())}
+    data = msgpack.packb(payload, use_bin_type=True)
+    old_id = hashlib.sha256(data).hexdigest()
+    old = _repack({"format": envelope["format"], "payload": data, "schema_version": 1, "sha256": old_id})
+    loaded = ImpedanceModel.from_bytes(old)
+    assert loaded.model_id == old_id != model.model_id and loaded.to_bytes() == old
+    assert loaded.provenance_ == model.provenance_
+    assert all(np.array_equal(getattr(loaded, n), getattr(model, n)) for n in ("weights_", "means_"))
+
+
 def test_wrong_schema_version_and_format_rejected(fitted):
     envelope = _envelope(fitted[1].to_bytes())
-    with pytest.raises(ModelFormatError, match="unsupported schema version 2"):
-        ImpedanceModel.from_bytes(_repack({**envelope, "schema_version": 2}))
+    with pytest.raises(ModelFormatError, match="unsupported schema version 99"):
+        ImpedanceModel.from_bytes(_repack({**envelope, "schema_version": 99}))
+    with pytest.raises(ModelFormatError, match="provenance is a list"):
+        ImpedanceModel.from_bytes(_repack({**envelope, "provenance": [1]}))
     with pytest.raises(ModelFormatError, match="format is 'something.else'"):
         ImpedanceModel.from_bytes(_repack({**envelope, "format": "something.else"}))
     with pytest.raises(ModelFormatError, match="not a model envelope"):
@@ -125,7 +192,7 @@ def _drop_component(payload):
         (lambda p: p["arrays"]["means"].update(shape="3x4"), "invalid shape"),
         (lambda p: p["state"].pop("p"), "invalid content"),
         (lambda p: p["params"].update(no_such_param=1), "invalid content"),
-        (lambda p: p.pop("provenance"), "payload must have keys"),
+        (lambda p: p.update(provenance={}), "payload must have keys"),  # not hashed: not here
     ],
 )
 def test_consistently_hashed_but_invalid_content_rejected(fitted, mutate, match):
