@@ -46,6 +46,10 @@ class _Measured:
 
     def __init__(self, keep: int = 50_000) -> None:
         self.samples: deque[float] = deque(maxlen=keep)
+        self.reset()
+
+    def reset(self) -> None:
+        self.samples.clear()
         self.n = 0
         self.total_s = 0.0
         self.max_s = 0.0
@@ -333,8 +337,8 @@ class LinkProxy:
         """Forget the delays measured so far (e.g. before a trial)."""
 
         def apply():
-            for d in DIRECTIONS:
-                self._measured[d] = _Measured()
+            for measured in self._measured.values():
+                measured.reset()  # in place: the pumps hold them
 
         self._call(apply)
 

@@ -70,6 +70,9 @@ def round_trips(c: socket.socket, n: int) -> list[float]:
 def test_the_delay_applied_is_measured_on_each_direction(echo):
     with LinkProxy(("127.0.0.1", 0), ("127.0.0.1", echo.port), Impairment(delay_s=0.004)) as proxy:
         with connect(proxy.port) as c:
+            round_trips(c, 5)
+            proxy.reset_measures()
+            assert proxy.stats()["up"]["measured"]["chunks"] == 0
             rtts = sorted(round_trips(c, 40))
         stats = proxy.stats()
     up, down = stats["up"]["measured"], stats["down"]["measured"]
@@ -78,7 +81,7 @@ def test_the_delay_applied_is_measured_on_each_direction(echo):
     assert up["chunks"] == down["chunks"] == 40
     assert up["p50_ms"] >= 4.0 and down["p50_ms"] >= 4.0
     assert rtts[0] >= 0.008  # both directions delayed: the echo came back no sooner
-    assert stats["up"]["bytes_in"] == stats["up"]["bytes_out"] == 160
+    assert stats["up"]["bytes_in"] == stats["up"]["bytes_out"] == 180
 
 
 def test_a_partition_holds_bytes_and_new_connections_until_the_heal(echo):
