@@ -153,6 +153,14 @@ class TrialRepo:
         return [_trial(r) for r in self.conn.execute(
             "SELECT * FROM trials WHERE session_id = ? ORDER BY seq", (session_id,))]
 
+    def unrecorded_demonstrations(self, reason_like: str, limit: int = 50) -> list[dict]:
+        """Finished demonstrations whose recording was not confirmed for a reason matching
+        ``reason_like`` (SQL LIKE), newest first."""
+        return [_trial(r) for r in self.conn.execute(
+            "SELECT * FROM trials WHERE kind = 'demonstration' AND status = 'finished' "
+            "AND recording_accepted = 0 AND recording_reason LIKE ? ORDER BY started_at DESC LIMIT ?",
+            (reason_like, limit))]  # fmt: skip
+
     def running(self, device_id: str | None = None) -> list[dict]:
         sql, args = "SELECT * FROM trials WHERE status = 'running'", ()
         if device_id is not None:

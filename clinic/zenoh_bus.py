@@ -107,6 +107,7 @@ class ZenohBus:
         self._trial_callbacks: list[busmod.TrialEndedCallback] = []
         self._job_callbacks: list[busmod.JobEndedCallback] = []
         self._lost_callbacks: list = []  # (device_id) -> None, on a gateway's liveliness loss
+        self._learner_callbacks: list = []  # () -> None, when a learner comes online
         self._watched_jobs: set[str] = set()
         self._streams: dict[str, list] = {}  # device -> [(loop, queue)] of open telemetry streams
         self._workers = ThreadPoolExecutor(max_workers=2, thread_name_prefix="zenoh-bus")
@@ -157,7 +158,7 @@ class ZenohBus:
     def _set_alive(self, key: str, alive: bool) -> None:
         parts = str(key).split("/")
         service, instance = parts[-2], parts[-1]
-        lost = False
+        lost = learner_back = False
         with self._lock:
             if service == "gateway":
                 dev = self._devices.setdefault(instance, _Device())
@@ -170,7 +171,14 @@ class ZenohBus:
                 dev.online = alive
             elif service in ("learner", "assist"):
                 group = self._live.learners if service == "learner" else self._live.assists
+                learner_back = service == "learner" and alive and instance not in group
                 (group.add if alive else group.discard)(instance)
+        if service == "learner" and learner_back:
+            for callback in self._callbacks(self._learner_callbacks):
+                try:
+                    callback()
+                except Exception:  # noqa: BLE001
+                    log.exception("learner-online callback failed")
         if service == "gateway" and lost:
             self._device_lost(instance)
         if service == "gateway" and not alive:
@@ -318,16 +326,27 @@ class ZenohBus:
         if device_trial:
             current = self._by_number.get((device_id, device_trial)) or f"device-trial-{device_trial}"
         kind = str(status.extra.get("device_kind", "unknown")) if status else "unknown"
+        loop = {name: getattr(status, name) for name in busmod.LOOP_FIELDS} if status else None
         return busmod.DeviceInfo(device_id=device_id, online=dev.online,
                                  state=wm.device_state(dev.online, latched, device_trial, faults),
                                  faults=faults, current_trial_id=current, kind=kind,
-                                 last_seen_ns=dev.last_seen_ns)
+                                 last_seen_ns=dev.last_seen_ns, loop=loop)
 
     def on_device_lost(self, callback) -> None:
         """``callback(device_id)`` (any thread, must return quickly) when a gateway's liveliness
         is lost, or a restart is seen in its status without that loss having been seen."""
         with self._lock:
             self._lost_callbacks.append(callback)
+
+    def on_learner_online(self, callback) -> None:
+        """``callback()`` (any thread, must return quickly) when a learner's liveliness token
+        appears (a learner started, or came back after a crash)."""
+        with self._lock:
+            self._learner_callbacks.append(callback)
+
+    def _callbacks(self, which: list) -> list:
+        with self._lock:
+            return list(which)
 
     def _device_lost(self, device_id: str) -> None:
         with self._lock:
@@ -513,6 +532,27 @@ class ZenohBus:
                 raise busmod.BusTimeout(f"the learner stored no recording of trial {trial_id} "
                                         f"within {self.recording_timeout_s} s")
             time.sleep(0.1)
+
+    def find_recording(self, trial_id: str, *, session_id: str, device_id: str,
+                       device_trial_id: int | None) -> busmod.RecordingResult | None:
+        """The learner's recording of a finished trial if it holds one now (one question, no
+        waiting): e.g. a demonstration it caught up from the device's record after a restart."""
+        if device_trial_id is None:
+            return None
+        with self._lock:
+            trial = self._trials.get(trial_id)
+            uid = self._uid(trial) if trial else None
+        matches = [s for s in self._learner("trials", {"session_id": session_id}).get("trials", [])
+                   if s.get("trial_uid") == uid or (s.get("device_id") == device_id
+                                                     and s.get("trial_id") == device_trial_id)]
+        if not matches:
+            return None
+        best = max(matches, key=lambda s: (s.get("trial_uid") == uid, int(str(s["trial_uid"]).rsplit("-", 1)[-1])))
+        recording_id = str(best["trial_uid"])
+        with self._lock:
+            self._trial_of_uid[recording_id] = trial_id
+        return busmod.RecordingResult(trial_id, True, "", int(best.get("n_samples", 0)),
+                                      recording_id=recording_id)
 
     def train(self, request: busmod.TrainRequest) -> str:
         given = list(request.recording_ids) + [""] * len(request.trial_ids)

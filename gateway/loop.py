@@ -347,8 +347,11 @@ class GatewayCore:
     def _event(self, event: str, log) -> None:
         self._event_seq += 1
         p = log.params
+        # A trial's start is stamped with the instant its record holds: the learner names the
+        # trial from it, and must get the same name when it fetches the record later.
+        stamp = log.started_ns if event == "trial_started" else self.wall_ns()
         self.emit(SessionEvent(
-            seq=self._event_seq, stamp_ns=self.wall_ns(), event=event, session_id=p.session_id,
+            seq=self._event_seq, stamp_ns=stamp, event=event, session_id=p.session_id,
             trial_id=log.trial_id, task=p.task, person=p.person or "", phase=p.phase,
             assist=p.assist, metrics=log.metrics if event == "trial_ended" else {},
             params=_plain(p.as_dict()),

@@ -68,8 +68,8 @@ class GatewayService:
             ),
             session.declare_queryable(keys.control, serve_control(self._control_ops(),
                                                                   self.counters["control"])),
-            session.declare_queryable(keys.trials, serve_control({"get": self._op_trial},
-                                                                 self.counters["trial"])),
+            session.declare_queryable(keys.trials, serve_control(
+                {"get": self._op_trial, "list": self._op_trial_list}, self.counters["trial"])),
         ]  # fmt: skip
         self._token = session.liveliness().declare_token(keys.alive("gateway", keys.device_id))
         self._stop = threading.Event()
@@ -108,6 +108,26 @@ class GatewayService:
         if request.params:
             raise TrialError(f"status takes no parameters; got {sorted(request.params)}")
         return self._status_dict()
+
+    def _op_trial_list(self, request, key):
+        """The trials this gateway still keeps (a learner that was down fetches the ones it
+        missed): id, start stamp (the learner's trial uid uses it), session, phase, complete."""
+        if request.params:
+            raise TrialError(f"list takes no parameters; got {sorted(request.params)}")
+        return {"trials": [
+            {"trial_id": log.trial_id, "started_ns": log.started_ns, "session_id": log.params.session_id,
+             "task": log.params.task, "phase": log.params.phase, "person": log.params.person or "",
+             "assist": log.params.assist, "complete": log.complete, "n_rows": log.n_rows}
+            for log in self._kept_logs()]}  # fmt: skip
+
+    def _kept_logs(self) -> list:
+        # The loop thread adds and drops trials: copy, and copy again if it changed meanwhile.
+        for _ in range(100):
+            try:
+                return list(self.core.trials.logs.values())
+            except RuntimeError:  # "mutated during iteration"
+                continue
+        raise TimeoutError("the trial book kept changing")
 
     def _op_trial(self, request, key):
         trial_id = trial_id_from_key(key)

@@ -94,10 +94,14 @@ class LearnerService:
         self.registry = ModelRegistry(root / "models")
         self.repair_timeout_s = repair_timeout_s
         self.counters = {"state": DecodeCounters(), "session": DecodeCounters(), "control": DecodeCounters()}
-        self.stats = {"trials_saved": 0, "trials_repaired": 0, "trials_refused": 0, "jobs": 0}
+        self.stats = {"trials_saved": 0, "trials_repaired": 0, "trials_refused": 0, "trials_caught_up": 0,
+                      "jobs": 0}
         self.refusals: dict[str, str] = {}
         self._recordings: dict[str, TrialRecording] = {}  # device id -> trial in progress
         self._finishing: set[str] = set()  # trial uids ended, being stored (or refused)
+        self._seen_devices: set[str] = set()  # devices whose kept trials were looked at
+        self._catching_up: set[str] = set()  # devices being caught up now
+        self._catch_up_again: set[str] = set()  # ... and asked again meanwhile
         self._jobs: dict[str, TrainingJob] = {}
         self._lock = threading.Lock()
         self._announce_seq = 0
@@ -141,9 +145,15 @@ class LearnerService:
             if ours:
                 # Finishing may query the gateway: never do it on zenoh's callback thread.
                 threading.Thread(target=self._finish, args=(recording, event), daemon=True).start()
+            else:  # a trial that started before we did (or while we were down): fetch it
+                self._catch_up_later(device)
 
     def _on_state(self, sample) -> None:
-        recording = self._recordings.get(self._device_of(str(sample.key_expr)))
+        device = self._device_of(str(sample.key_expr))
+        if device not in self._seen_devices:
+            self._seen_devices.add(device)
+            self._catch_up_later(device)  # trials this device ended while we were down
+        recording = self._recordings.get(device)
         if recording is None:
             return  # not recording this device: do not pay for decoding its 1 kHz stream
         batch = self.counters["state"].try_decode(sample.payload.to_bytes(), StateBatch)
@@ -171,12 +181,66 @@ class LearnerService:
             with self._lock:
                 self._finishing.discard(recording.trial_uid)
 
+    # -- catching up -------------------------------------------------------------------------
+    def _catch_up_later(self, device: str) -> None:
+        with self._lock:
+            if device in self._catching_up:
+                self._catch_up_again.add(device)  # it may have listed before this trial ended
+                return
+            self._catching_up.add(device)
+        threading.Thread(target=self._catch_up, args=(device,), name=f"learner-catch-up-{device}",
+                         daemon=True).start()
+
+    def _catch_up(self, device: str) -> None:
+        while True:
+            try:
+                self._catch_up_once(device)
+            except Exception:  # noqa: BLE001 - a catch-up must never leave the device marked busy
+                log.exception("catching up %s failed", device)
+            with self._lock:
+                if device not in self._catch_up_again:
+                    self._catching_up.discard(device)
+                    return
+                self._catch_up_again.discard(device)
+
+    def _catch_up_once(self, device: str) -> None:
+        """Store the complete trials ``device`` still keeps that we have not (we were down, or
+        started mid-trial), from the device's own record; each is a normal stored trial with
+        ``source="device"`` and ``meta["caught_up"]``."""
+        keys = self.keys.for_device(device)
+        try:
+            kept = call(self.session, keys.trials, "list", {}, self.repair_timeout_s)["trials"]
+        except (PeerUnavailable, RemoteError, KeyError, TypeError) as exc:
+            log.info("could not list the trials %s keeps: %s", device, exc)
+            return
+        stored = set(self.store.list())
+        for entry in kept:
+            try:
+                uid = trial_uid(device, int(entry["trial_id"]), int(entry["started_ns"]))
+            except (KeyError, TypeError, ValueError):
+                continue
+            if not entry.get("complete") or uid in stored or self._pending(uid):
+                continue
+            meta = {"trial_id": int(entry["trial_id"]), "phase": str(entry.get("phase", "")),
+                    "person": str(entry.get("person", "")), "assist": bool(entry.get("assist")),
+                    "params": {}, "started_ns": int(entry["started_ns"]), "caught_up": True}
+            recording = TrialRecording(uid, str(entry.get("task", "")), device,
+                                       str(entry.get("session_id", "")), meta)
+            try:
+                data, metrics = self._device_record(recording, with_metrics=True)
+                self.store.save(recording.repaired(data, metrics))
+                self.stats["trials_caught_up"] += 1
+                log.info("caught up trial %s from %s's record", uid, device)
+            except RecordingRefused as exc:
+                self.refusals[uid] = str(exc)
+                log.warning("trial not caught up: %s", exc)
+
     def _pending(self, uid: str) -> bool:
         """True while ``uid`` is still being recorded or stored."""
         with self._lock:
             return uid in self._finishing or any(r.trial_uid == uid for r in self._recordings.values())
 
-    def _device_record(self, recording: TrialRecording) -> dict:
+    def _device_record(self, recording: TrialRecording, with_metrics: bool = False):
         keys = self.keys.for_device(recording.device_id)
         trial_id = recording.meta["trial_id"]
         try:
@@ -201,7 +265,7 @@ class LearnerService:
         if record.dropped_rows:
             raise RecordingRefused(f"trial {recording.trial_uid}: the device record itself dropped "
                                    f"{record.dropped_rows} row(s)")
-        return data
+        return (data, dict(record.metrics)) if with_metrics else data
 
     # -- control -----------------------------------------------------------------------------
     def _handlers(self):

@@ -226,8 +226,22 @@ def test_learner_killed_while_recording_keeps_earlier_trials(system):
 
     s.start_learner()
     wait_until(lambda: s.alive("learner"), 30, "the restarted learner", check=s.group.check)
-    after = {t["trial_uid"]: t["n_samples"] for t in s.learner("trials")["trials"]}
-    assert after == before  # every earlier trial intact, the interrupted one absent
+
+    number = second["device_trial_id"]
+
+    def caught_up():
+        trials = {t["trial_uid"]: t for t in s.learner("trials")["trials"]}
+        new = [u for u, t in trials.items() if u not in before and t["trial_id"] == number]
+        return (trials, new[0]) if new else None
+
+    # The restarted learner fetches the trial it missed from the gateway's own record ...
+    after, missed = wait_until(caught_up, 30, "the interrupted trial caught up from the gateway's record")
+    assert {u: after[u]["n_samples"] for u in before} == before  # every earlier trial intact
+    assert after[missed]["source"] == "device" and after[missed]["n_samples"] == pytest.approx(4000, abs=5)
+    # ... and the REST service, told the learner is back, agrees: the demonstration is recorded.
+    recovered = wait_until(lambda: (t := s.get(f"/trials/{second['trial_id']}"))["recording_accepted"] and t,
+                           30, "the REST service to see the recovered recording", poll_s=0.25)
+    assert recovered["recording_id"] == missed, recovered
     samples = s.get(f"/trials/{first['trial_id']}/samples", params={"rate_hz": 100})
     assert samples["n_samples"] == pytest.approx(4 * 100, abs=3)
     # the session goes on: the therapist repeats the interrupted demonstration

@@ -299,6 +299,10 @@ def test_trial_lifecycle_and_device_record(gateway, zsession, bus_as):
     assert record.complete and 450 <= record.n_rows <= 520 and record.dropped_rows == 0
     seq = rows[:, record.columns.index("seq")]
     assert (seq[1:] - seq[:-1] == 1).all()
+    # the trials it keeps, listed for a learner that was down (it fetches the ones it missed)
+    kept = {t["trial_id"]: t for t in call(as_learner, KEYS.trials, "list", {}, 5.0)["trials"]}
+    assert kept[trial_id]["complete"] and kept[trial_id]["started_ns"] == started[0].stamp_ns
+    assert kept[trial_id]["phase"] == "demonstration" and kept[trial_id]["n_rows"] == record.n_rows
     with pytest.raises(RemoteError):
         call(as_learner, KEYS.trial(9999), "get", {}, 5.0, payload_type=TrialRecord)
     with pytest.raises(RemoteError, match="unknown start_trial parameter"):
