@@ -1,4 +1,9 @@
-"""The rehabilitation tasks the service offers and their parameters (a static catalogue)."""
+"""The rehabilitation tasks the service offers and their parameters (a static catalogue).
+
+Which tasks exist, their time limits and the trial lengths one may ask for are the task
+catalogue's (:mod:`wire.tasks`, shared by every service); what is added here is what a clinician
+reads: a title, a description and how many demonstrations to record.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from clinic.errors import Invalid
+from wire.tasks import TASKS as CATALOGUE
 
 __all__ = ["Parameter", "Task", "TASKS", "validate_parameters"]
 
@@ -32,20 +38,25 @@ class Task:
     parameters: tuple[Parameter, ...] = field(default_factory=tuple)
 
 
-TASKS: dict[str, Task] = {
-    "door": Task(
-        "door", "Door opening",
-        "The patient opens a door by its handle; the therapist demonstrates the force profile.",
-        nominal_duration_s=16.0, recommended_demonstrations=5,
-        parameters=(Parameter("duration_s", "s", 16.0, 4.0, 60.0, "length of one trial"),),
-    ),
-    "cake": Task(
-        "cake", "Cake cutting",
-        "The patient cuts through a cake with a knife held by the robot handle.",
-        nominal_duration_s=6.0, recommended_demonstrations=25,
-        parameters=(Parameter("duration_s", "s", 6.0, 2.0, 30.0, "length of one trial"),),
-    ),
-}
+# title, description, recommended demonstrations: one entry per catalogue task (a task added to
+# the catalogue without one fails here, at import, not at a clinician's request)
+_PRESENTATION: dict[str, tuple[str, str, int]] = {
+    "door": ("Door opening",
+             "The patient opens a door by its handle; the therapist demonstrates the force profile.", 5),
+    "cake": ("Cake cutting",
+             "The patient cuts through a cake with a knife held by the robot handle.", 25),
+}  # fmt: skip
+
+
+def _task(name: str) -> Task:
+    spec, (title, description, demonstrations) = CATALOGUE[name], _PRESENTATION[name]
+    duration = Parameter("duration_s", "s", spec.time_limit_s, spec.min_duration_s, spec.max_duration_s,
+                         "length of one trial")  # fmt: skip
+    return Task(name, title, description, nominal_duration_s=spec.time_limit_s,
+                recommended_demonstrations=demonstrations, parameters=(duration,))  # fmt: skip
+
+
+TASKS: dict[str, Task] = {name: _task(name) for name in CATALOGUE}
 
 
 def validate_parameters(task: Task, given: dict[str, Any]) -> dict[str, float]:

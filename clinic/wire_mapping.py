@@ -12,14 +12,12 @@ import re
 from typing import Any
 
 from clinic import bus as busmod
+from wire.tasks import CONTROLLERS  # the assist's control laws a trial can ask for
 
 __all__ = [
     "CONTROLLERS", "outcome_of", "start_trial_params", "merge_metrics", "device_state",
     "model_version", "job_status", "learner_uid", "bus_error_of",
 ]
-
-#: Assist control laws a trial can ask for (``TrialRequest.controller``).
-CONTROLLERS = ("adaptive", "fixed")
 
 _OUTCOMES = {"success": "finished", "timeout": "finished", "stopped": "stopped"}
 

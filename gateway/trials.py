@@ -18,11 +18,9 @@ from gateway.errors import TrialError
 from wire.keys import validate_id
 from wire.messages import SessionEvent, TrialRecord
 from wire.state_batch import COLUMNS
+from wire.tasks import CONTROLLERS
 
 # The record's columns are the state stream's rows: one layout from the loop to the wire.
-
-
-CONTROLLERS: tuple[str, ...] = ("adaptive", "fixed")
 
 
 @dataclass(frozen=True)

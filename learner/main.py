@@ -16,21 +16,16 @@ from wire.network import NetworkSettings, add_network_arguments
 
 
 def default_training_specs() -> dict:
-    """One TrainingSpec per known task: its axes and the pre-selected Γ, Ψ of eq. 2.
+    """One TrainingSpec per task of the catalogue (``wire.tasks``): its axes and eq. 2's Γ, Ψ.
 
     Γ, Ψ are the nominal therapist values the paper pre-selects; the same values travel inside
     every model package so the assist estimates the patient's hand exactly as the fit did.
     """
     from learner.training import TrainingSpec
-    from simulator.people import NOMINAL_DAMPING_N_S_M, NOMINAL_STIFFNESS_N_M
-    from simulator.tasks import make_task
+    from wire.tasks import HAND_DAMPING_N_S_M, HAND_STIFFNESS_N_M, TASKS
 
-    specs = {}
-    for name in ("door", "cake"):
-        task = make_task(name)
-        specs[name] = TrainingSpec(task=name, axes=tuple(task.axes), stiffness_n_m=NOMINAL_STIFFNESS_N_M,
-                                   damping_n_s_m=NOMINAL_DAMPING_N_S_M)
-    return specs
+    return {name: TrainingSpec(task=name, axes=spec.axes, stiffness_n_m=HAND_STIFFNESS_N_M,
+                               damping_n_s_m=HAND_DAMPING_N_S_M) for name, spec in TASKS.items()}  # fmt: skip
 
 
 #: Variables that override this job's own flags (a settings file's value yields to them).

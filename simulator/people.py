@@ -37,6 +37,7 @@ import numpy as np
 
 from simulator.errors import UnknownNameError
 from simulator.tasks import CakeTask, DoorTask, Task, make_task
+from wire.tasks import HAND_DAMPING_N_S_M, HAND_STIFFNESS_N_M
 
 __all__ = [
     "SpringArray", "DoorHandPlan", "CakeHandPlan", "HandTrial", "Person", "Therapist", "Patient",
@@ -44,8 +45,10 @@ __all__ = [
     "make_person", "min_jerk",
 ]
 
-NOMINAL_STIFFNESS_N_M = 200.0  # therapist array's stiffness on each axis (Γ, = Demonstration default)
-NOMINAL_DAMPING_N_S_M = 10.0   # therapist arm damper's mean (Ψ)
+# The simulated therapist is built to be eq. 2's nominal hand: its array's stiffness on each axis
+# is Γ and its arm damper's mean is Ψ, the device's hand-model constants (wire.tasks).
+NOMINAL_STIFFNESS_N_M = HAND_STIFFNESS_N_M
+NOMINAL_DAMPING_N_S_M = HAND_DAMPING_N_S_M
 
 
 def min_jerk(s: float) -> float:

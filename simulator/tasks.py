@@ -5,7 +5,8 @@ state into the force the robot must apply each cycle (``render``), says which de
 (``axes``), where a trial starts, and judges a finished trial (``evaluate``). Off-axis motion is
 held by stiff rendered constraints, so a 1-DOF task stays 1-DOF on a 3-axis device.
 
-Numbers are scaled to the HD2 stand-in's force range (20 N per axis, assumed) and to hands
+Each task's name, axes and time limit are the task catalogue's (:mod:`wire.tasks`), which every
+service reads; what is here is the physics. Numbers are scaled to the HD2 stand-in's force range (20 N per axis, assumed) and to hands
 modelled by ~200 N/m spring arrays (see ``simulator.people``); none is given in the paper, so
 every default below is *assumed* and chosen so that the therapist completes each task with
 margin and the paper's patients do not (see simulator/README.md for the measured margins).
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from simulator.errors import UnknownNameError
+from wire.tasks import TASKS as CATALOGUE
 
 __all__ = ["Task", "TrialMetrics", "DoorTask", "CakeTask", "TASKS", "make_task"]
 
@@ -78,10 +80,10 @@ class DoorTask(Task):
     ``time_limit_s``.
     """
 
-    name: str = "door"
-    axes: tuple[int, ...] = (0,)
+    name: str = CATALOGUE["door"].name
+    axes: tuple[int, ...] = CATALOGUE["door"].axes
     start_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    time_limit_s: float = 16.0            # the paper's ~16 s demonstrations
+    time_limit_s: float = CATALOGUE["door"].time_limit_s
     preload_n: float = 4.0                # minimum opening force
     closer_stiffness_n_m: float = 40.0    # +4 N at the 0.10 m target
     closer_damping_n_s_m: float = 20.0
@@ -135,10 +137,10 @@ class CakeTask(Task):
     ``path_tolerance_m`` of the arc. All values assumed.
     """
 
-    name: str = "cake"
-    axes: tuple[int, ...] = (0, 1, 2)
+    name: str = CATALOGUE["cake"].name
+    axes: tuple[int, ...] = CATALOGUE["cake"].axes
     start_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    time_limit_s: float = 6.0              # the paper's ~6 s demonstrations
+    time_limit_s: float = CATALOGUE["cake"].time_limit_s
     surface_height_m: float = -0.01        # knife starts 1 cm above the cake
     crust_force_n: float = 2.0
     crust_depth_m: float = 0.002
@@ -222,7 +224,7 @@ class CakeTask(Task):
         )
 
 
-TASKS: dict[str, type[Task]] = {"door": DoorTask, "cake": CakeTask}
+TASKS: dict[str, type[Task]] = {"door": DoorTask, "cake": CakeTask}  # every catalogue task's physics
 
 
 def make_task(name: str | Task, **params) -> Task:

@@ -26,7 +26,7 @@ CORES = [
     "learner.demonstration", "learner.serialization", "learner.model_package",
     "clinic.state_machine", "clinic.telemetry", "clinic.tasks",
     "simulator.tasks", "simulator.people",
-    "wire.messages", "wire.codec", "wire.state_batch", "wire.flags", "wire.keys",
+    "wire.messages", "wire.codec", "wire.state_batch", "wire.flags", "wire.keys", "wire.tasks",
     "wire.model_signing",
     # The role table imports without zenoh; expanding it into the router's ACL asks zenoh's own
     # KeyExpr whether two key expressions intersect (one definition of zenoh's semantics, not a
