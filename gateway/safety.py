@@ -30,7 +30,9 @@ to apply:
 5. **Non-finite inputs** (a NaN command is refused by :meth:`set_command`; a NaN task force or
    velocity) are replaced by zero and flagged, never passed to the motors.
 
-Flags (``wire.StateFlags`` bits) say which of these acted; counters count cycles and trips.
+Flags (``wire.StateFlags`` bits) say which of these acted — and ``COMMAND_TAKEN`` marks the
+cycle a fresh command started a hold, so a trial's record shows when the last valid command
+came before a withdrawal; counters count cycles and trips.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ _STALE = int(StateFlags.COMMAND_STALE)
 _NO_CMD = int(StateFlags.NO_COMMAND)
 _TASK_RAMP = int(StateFlags.TASK_RAMP)
 _NON_FINITE = int(StateFlags.NON_FINITE)
+_TAKEN = int(StateFlags.COMMAND_TAKEN)
 
 #: The budget from the last valid command to zero assist at the hand (IEC 80601-2-78 style
 #: "protective stop" reaction we hold ourselves to).
@@ -306,6 +309,7 @@ class Safety:
             if 0 <= lag <= lim.max_state_lag:
                 self._cmd_force, self._cmd_state_seq, self._cmd_expiry_s = pending
                 expiry = self._cmd_expiry_s
+                flags |= _TAKEN  # the record shows when each hold started (fault analysis)
             else:  # answers a state too old (or from the future): refused, the hold runs on
                 flags |= _STALE
                 self.stale_cycles += 1

@@ -25,6 +25,7 @@ class StateFlags(IntFlag):
     TASK_RAMP = 1 << 11  # the task force is ramping back in after a re-arm
     COMMAND_REFUSED = 1 << 12  # a command for another device, trial or sender was refused
     NON_FINITE = 1 << 13  # a non-finite force input was replaced by zero this cycle
+    COMMAND_TAKEN = 1 << 14  # a fresh command was taken this cycle: the watchdog's hold restarts
 
 
 class CommandFlags(IntFlag):

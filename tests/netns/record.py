@@ -25,17 +25,19 @@ _FLAGS = COLUMNS.index("flags")
 _ASSIST = [COLUMNS.index(f"assist_force_n_{a}") for a in "xyz"]
 _APPLIED = [COLUMNS.index(f"applied_force_n_{a}") for a in "xyz"]
 _WATCHDOG = int(StateFlags.WATCHDOG_TRIPPED)
+_TAKEN = int(StateFlags.COMMAND_TAKEN)
 
 
 @dataclass(frozen=True)
 class Withdrawal:
     """How the assist went to zero after a fault (device time, s; durations in ms).
 
-    ``last_command_s`` is when the last command the device took changed the assist: the first
-    row of the last run of rows whose assist vector changed before the watchdog acted (a run, so
-    a rate-limited approach counts from its start; a command equal to the one before would make
-    it earlier — both err on the long side). ``zero_s``: the first row the watchdog flags with
-    zero assist; ``onset_s``: the first row of that flagged run. ``stays_zero``: zero from there to the
+    ``last_command_s``: the last row before the watchdog acted that took a fresh command (flagged
+    COMMAND_TAKEN by the device). A record from a gateway without that flag is read from the
+    assist instead: the first row of the last run of rows whose assist vector changed (errs
+    long: a rate-limited approach or a re-engage ramp counts from its start, a command equal
+    to the one before is not seen). ``zero_s``: the first row the watchdog flags with zero
+    assist; ``onset_s``: the first row of that flagged run. ``taken_flag``: read from the flag. ``stays_zero``: zero from there to the
     end of the rows given.
     """
 
@@ -43,6 +45,7 @@ class Withdrawal:
     onset_s: float
     zero_s: float
     stays_zero: bool
+    taken_flag: bool = True
 
     @property
     def hold_ms(self) -> float:
@@ -71,16 +74,24 @@ def withdrawal(rows: np.ndarray, after_s: float) -> Withdrawal | None:
     onset = zero  # the start of the watchdog's run that reached zero (a brief trip may not)
     while onset > 0 and tripped[onset - 1]:
         onset -= 1
-    changed = np.zeros(len(rows), dtype=bool)
-    changed[1:] = (assist[1:] != assist[:-1]).any(axis=1)
-    before = np.nonzero(changed[:onset])[0]
-    if before.size == 0:
-        return None
-    last = int(before[-1])
-    while last > 0 and changed[last - 1]:
-        last -= 1
+    flags = rows[:, _FLAGS].astype(np.int64)
+    taken_flag = bool((flags & _TAKEN).any())
+    if taken_flag:
+        taken = np.nonzero((flags[:onset] & _TAKEN) != 0)[0]
+        if taken.size == 0:
+            return None
+        last = int(taken[-1])
+    else:
+        changed = np.zeros(len(rows), dtype=bool)
+        changed[1:] = (assist[1:] != assist[:-1]).any(axis=1)
+        before = np.nonzero(changed[:onset])[0]
+        if before.size == 0:
+            return None
+        last = int(before[-1])
+        while last > 0 and changed[last - 1]:
+            last -= 1
     stays = not assist[zero:].any()
-    return Withdrawal(float(t[last]), float(t[onset]), float(t[zero]), bool(stays))
+    return Withdrawal(float(t[last]), float(t[onset]), float(t[zero]), bool(stays), taken_flag)
 
 
 def final_withdrawal(rows: np.ndarray, after_s: float) -> Withdrawal | None:

@@ -8,6 +8,7 @@ import pytest
 
 from gateway.safety import Safety, SafetyLimits
 from tests.netns.record import assisted_share, final_withdrawal, safety_envelope, withdrawal
+from wire.flags import StateFlags
 from wire.state_batch import COLUMNS
 
 DT = 0.001
@@ -40,10 +41,32 @@ def varying(n: int):
     return [(2.0 + 0.01 * k, 0.5, 0.0) for k in range(n)]
 
 
-def test_the_last_command_taken_and_the_zero_after_it_are_read_exactly():
+def without_taken_flag(rows: np.ndarray) -> np.ndarray:
+    """The rows as a gateway without the COMMAND_TAKEN flag recorded them."""
+    out = rows.copy()
+    col = COLUMNS.index("flags")
+    out[:, col] = out[:, col].astype(np.int64) & ~int(StateFlags.COMMAND_TAKEN)
+    return out
+
+
+def test_the_device_flags_exactly_the_cycles_that_took_a_command():
+    rows, taken = rows_from_safety(varying(50))
+    flagged = rows[(rows[:, COLUMNS.index("flags")].astype(np.int64) & StateFlags.COMMAND_TAKEN) != 0]
+    assert list(flagged[:, COLUMNS.index("device_time_s")]) == pytest.approx(taken)
+
+
+def test_a_stale_command_is_not_flagged_taken():
+    safety = Safety()
+    assert safety.set_command((1.0, 0.0, 0.0), 0, 0.012, 0.0)
+    out = safety.step(0.0, 30, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)  # answers a state 30 old
+    assert out.flags & StateFlags.COMMAND_STALE and not out.flags & StateFlags.COMMAND_TAKEN
+
+
+@pytest.mark.parametrize("flagged", [True, False], ids=["taken-flag", "from-the-assist"])
+def test_the_last_command_taken_and_the_zero_after_it_are_read_exactly(flagged):
     rows, taken = rows_from_safety(varying(50))  # commands until cycle 196, then silence
-    w = withdrawal(rows, after_s=0.0)
-    assert w is not None and w.stays_zero
+    w = withdrawal(rows if flagged else without_taken_flag(rows), after_s=0.0)
+    assert w is not None and w.stays_zero and w.taken_flag is flagged
     assert w.last_command_s == pytest.approx(taken[-1])
     assert w.hold_ms == pytest.approx(12.0 + 1.0)  # the hold, then the first cycle past it
     # 12 + 8 ms on the gateway's clock; the first row *exactly* zero may be one cycle later
@@ -51,20 +74,21 @@ def test_the_last_command_taken_and_the_zero_after_it_are_read_exactly():
     assert 7.0 <= w.ramp_ms <= 8.0 + 1e-6 and w.total_ms <= 20.0 + 1.0 + 1e-6
 
 
-def test_a_last_command_equal_to_the_one_before_reads_earlier_never_later():
+def test_a_last_command_equal_to_the_one_before_is_seen_by_its_flag_only():
     forces = varying(49) + [varying(49)[-1]]
     rows, taken = rows_from_safety(forces)
-    w = withdrawal(rows, after_s=0.0)
-    assert w.last_command_s == pytest.approx(taken[-2])  # the conservative side
+    assert withdrawal(rows, after_s=0.0).last_command_s == pytest.approx(taken[-1])
+    w = withdrawal(without_taken_flag(rows), after_s=0.0)
+    assert w.last_command_s == pytest.approx(taken[-2])  # from the assist: the long side
     assert w.total_ms > 20.0
 
 
-def test_a_rate_limited_approach_counts_from_its_start():
+def test_a_rate_limited_approach_counts_from_its_start_without_the_flag():
     limits = SafetyLimits(max_rate_n_per_s=100.0)  # 0.1 N per cycle: a 1 N step takes 10 cycles
     forces = [(1.0 * (k % 2), 0.0, 0.0) for k in range(30)]
     rows, taken = rows_from_safety(forces, every=10, n=600, limits=limits)
-    w = withdrawal(rows, after_s=0.0)
-    assert w.last_command_s <= taken[-1] + 1e-9
+    assert withdrawal(rows, after_s=0.0).last_command_s == pytest.approx(taken[-1])
+    assert withdrawal(without_taken_flag(rows), after_s=0.0).last_command_s <= taken[-1] + 1e-9
 
 
 def test_only_a_withdrawal_after_the_given_time_counts_and_none_without_one():
