@@ -324,15 +324,16 @@ def _model_server(session, signing_key=None):
     from learner import ImpedanceModel
     from learner.model_package import ModelPackage
     from learner.synthetic import door_demonstrations
-    from simulator.people import NOMINAL_DAMPING_N_S_M, NOMINAL_STIFFNESS_N_M
     from wire.keys import Keys
     from wire.messages import ModelAnnouncement, ModelBlob, encode
     from wire.model_signing import sign_model
+    from wire.tasks import HAND_DAMPING_N_S_M, HAND_STIFFNESS_N_M, TASKS
 
-    demos = door_demonstrations(n_trials=3, seed=0, stiffness_n_m=NOMINAL_STIFFNESS_N_M,
-                                damping_n_s_m=NOMINAL_DAMPING_N_S_M)  # fmt: skip
+    demos = door_demonstrations(n_trials=3, seed=0, stiffness_n_m=HAND_STIFFNESS_N_M,
+                                damping_n_s_m=HAND_DAMPING_N_S_M)  # fmt: skip
     model = ImpedanceModel(n_components=6).fit(demos)
-    pkg = ModelPackage("door", (0,), NOMINAL_STIFFNESS_N_M, NOMINAL_DAMPING_N_S_M, model.to_bytes(), {})
+    pkg = ModelPackage("door", TASKS["door"].axes, HAND_STIFFNESS_N_M, HAND_DAMPING_N_S_M,
+                       model.to_bytes(), {})
     body, model_id, keys = pkg.to_bytes(), pkg.version_id, Keys()
     version_key = keys.model_version("door", model_id)
     signature = sign_model(signing_key, "door", model_id, 1) if signing_key is not None else b""

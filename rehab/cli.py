@@ -52,7 +52,7 @@ GROUPS: dict[str, tuple[str, tuple[Job, ...]]] = {
         "Benchmarks that print JSON (measured beside a baseline in the same run).",
         (
             Job("model", "learner.bench", "GMR predict/fit timings beside the gmr package."),
-            Job("loop", "assist.bench_loop", "State->command round trip over Zenoh beside a plain socket."),
+            Job("loop", "rehab.bench_loop", "State->command round trip over Zenoh beside a plain socket."),
         ),
     ),
 }
