@@ -42,3 +42,14 @@ def test_stale_namespaces_are_those_of_a_run_whose_process_is_gone():
              "other-100-server", "rhnt-x-server", "rhnt-100"]
     alive = {200}.__contains__
     assert stale_namespaces(names, "rhnt", alive, own_pid=300) == ["rhnt-100-server", "rhnt-100-bridge"]
+
+
+def test_without_root_the_reason_says_so_before_trying_anything(monkeypatch):
+    import rehab.netns as netns
+
+    monkeypatch.setattr(netns.sys, "platform", "linux")
+    monkeypatch.setattr(netns.os, "geteuid", lambda: 1000)
+    monkeypatch.setattr(netns, "_ip", lambda *a, **k: pytest.fail("must not run ip without root"))
+    assert netns.unavailable_reason() == "network namespaces need root (ip netns add)"
+    monkeypatch.setattr(netns.sys, "platform", "darwin")
+    assert "need Linux" in netns.unavailable_reason()
