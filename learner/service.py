@@ -135,7 +135,17 @@ class LearnerService:
             meta = {"trial_id": event.trial_id, "phase": event.phase, "person": event.person,
                     "assist": event.assist, "params": event.params, "started_ns": event.stamp_ns}
             with self._lock:
+                unended = self._recordings.get(device)
                 self._recordings[device] = TrialRecording(uid, event.task, device, event.session_id, meta)
+            if unended is not None and unended.trial_uid != uid:
+                # Its end never came (the gateway restarted, or the event was lost): say why it is
+                # not kept — unless the device still has it, which the catch-up then fetches.
+                self.stats["trials_refused"] += 1
+                self.refusals[unended.trial_uid] = (
+                    f"device_lost: {device} started trial {event.trial_id} before trial "
+                    f"{unended.meta['trial_id']} ended (its gateway restarted, or the end was lost)")
+                log.warning("trial %s not kept: %s", unended.trial_uid, self.refusals[unended.trial_uid])
+                self._catch_up_later(device)
         elif event.event == "trial_ended":
             with self._lock:
                 recording = self._recordings.pop(device, None)
@@ -229,6 +239,7 @@ class LearnerService:
             try:
                 data, metrics = self._device_record(recording, with_metrics=True)
                 self.store.save(recording.repaired(data, metrics))
+                self.refusals.pop(uid, None)
                 self.stats["trials_caught_up"] += 1
                 log.info("caught up trial %s from %s's record", uid, device)
             except RecordingRefused as exc:

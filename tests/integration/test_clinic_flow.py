@@ -297,4 +297,7 @@ def test_gateway_killed_mid_demonstration_ends_trial_device_lost(system):
     trials = s.get(f"/sessions/{sid}/trials")
     assert [t["status"] for t in trials] == ["aborted", "finished"]
     assert s.get(f"/sessions/{sid}")["state"] == "demonstrating"
+    # the learner agrees: the lost trial is refused as device_lost, not silently dropped
+    refused = s.learner("trials", {"session_id": sid})["refused"]
+    assert any(r.startswith("device_lost:") for r in refused.values()), refused
     wait_until(lambda: s.get(f"/devices/{DEVICE}")["state"] == "idle", 10, "the device idle")
