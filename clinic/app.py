@@ -67,7 +67,8 @@ def create_app(settings: Settings, bus: ClinicBus, *, clock: Callable[[], str] =
     settings = settings.validated()
     db = Database(settings.db)
     db.migrate()
-    service = SessionService(db, bus, min_demonstrations=settings.min_demonstrations, clock=clock)
+    service = SessionService(db, bus, min_demonstrations=settings.min_demonstrations, clock=clock,
+                             device_lost_deadline_s=settings.device_lost_deadline_s)
     interrupted = note_interrupted(db)
     if interrupted:
         log.warning("%d audited action(s) were under way when the service stopped; marked "

@@ -4,6 +4,7 @@ at start-up (unsafe combinations are refused with a message naming the setting).
 from __future__ import annotations
 
 import ipaddress
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
@@ -44,6 +45,10 @@ class Settings:
     #: Telemetry (SSE) streams one token may hold open at once; the next is refused with 429.
     #: Four covers a clinician's screens; a leaked or buggy client cannot pin the service.
     telemetry_streams_per_token: int = 4
+    #: How long a device that lost its liveliness may stay away before its running trial ends
+    #: 'interrupted' (a blip shorter than this, with the same gateway still running the trial,
+    #: keeps it; a restarted gateway ends it 'device_lost' as soon as it is back).
+    device_lost_deadline_s: float = 30.0
     log_level: str = "info"
 
     def validated(self) -> "Settings":
@@ -77,6 +82,8 @@ class Settings:
         if not 1 <= self.telemetry_streams_per_token <= 64:
             raise SettingsError(f"telemetry_streams_per_token must be in 1..64; "
                                 f"got {self.telemetry_streams_per_token}")
+        if not (math.isfinite(self.device_lost_deadline_s) and 1.0 <= self.device_lost_deadline_s <= 3600.0):
+            raise SettingsError(f"device_lost_deadline_s must be in 1..3600; got {self.device_lost_deadline_s}")
         if self.log_level not in {"critical", "error", "warning", "info", "debug"}:
             raise SettingsError(f"log_level must be one of critical/error/warning/info/debug; "
                                 f"got {self.log_level!r}")

@@ -31,7 +31,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import os
 import secrets
 import threading
 import time
@@ -51,18 +50,6 @@ __all__ = ["SessionService", "utc_now", "DEFAULT_DEVICE_LOST_DEADLINE_S"]
 
 #: How long a lost device may stay away before its running trial ends 'interrupted'.
 DEFAULT_DEVICE_LOST_DEADLINE_S = 30.0
-
-
-def _deadline_from_env() -> float:
-    raw = os.environ.get("REHAB_API_DEVICE_LOST_DEADLINE_S", "")
-    try:
-        value = float(raw) if raw else DEFAULT_DEVICE_LOST_DEADLINE_S
-    except ValueError:
-        logging.getLogger("clinic.service").warning(
-            "REHAB_API_DEVICE_LOST_DEADLINE_S=%r is not a number; using %s s", raw,
-            DEFAULT_DEVICE_LOST_DEADLINE_S)
-        return DEFAULT_DEVICE_LOST_DEADLINE_S
-    return value if math.isfinite(value) and value > 0 else DEFAULT_DEVICE_LOST_DEADLINE_S
 
 
 log = logging.getLogger("clinic.service")
@@ -111,7 +98,7 @@ class SessionService:
                  monotonic: Callable[[], float] = time.monotonic) -> None:
         self.db, self.bus, self.clock = db, bus, clock
         self.min_demonstrations = min_demonstrations
-        self.device_lost_deadline_s = (_deadline_from_env() if device_lost_deadline_s is None
+        self.device_lost_deadline_s = (DEFAULT_DEVICE_LOST_DEADLINE_S if device_lost_deadline_s is None
                                        else float(device_lost_deadline_s))
         self.reconcile_every_s, self.monotonic = reconcile_every_s, monotonic
         self._events = ThreadPoolExecutor(max_workers=1, thread_name_prefix="clinic-events")

@@ -121,3 +121,15 @@ def test_migration_from_version_1_keeps_rows(tmp_path):
         assert conn.execute("SELECT patient_id FROM patients").fetchall()[0][0] == "P-001"
         columns = {r[1] for r in conn.execute("PRAGMA table_info(trials)")}
     assert {"device_trial_id", "seed"} <= columns
+
+
+def test_the_device_lost_deadline_is_a_validated_setting():
+    from clinic.config import Settings, SettingsError
+
+    assert Settings().device_lost_deadline_s == 30.0
+    s = Settings.from_env({"REHAB_API_DEVICE_LOST_DEADLINE_S": "12.5"}, db=":memory:", allow_memory_db=True)
+    assert s.validated().device_lost_deadline_s == 12.5
+    for bad in ("0", "nan", "99999"):
+        with pytest.raises(SettingsError, match="device_lost_deadline_s"):
+            Settings.from_env({"REHAB_API_DEVICE_LOST_DEADLINE_S": bad}, db=":memory:",
+                              allow_memory_db=True).validated()
