@@ -8,7 +8,10 @@ to apply:
 
 1. **Watchdog** on the assist. A command is held until its *expiry*: the cycle that first saw it
    plus its own ``hold_s``, capped by ``command_timeout_s``; it goes stale at once if it answers
-   a state more than ``max_state_lag`` samples old (or one from the future). After expiry the
+   a state more than ``max_state_lag`` samples old (or one from the future), or one taken more
+   than ``max_state_age_s`` ago on the gateway's clock (a loop that skips cycles makes a sample
+   span more than a period: counted in samples alone, a command answering a state 60 ms old
+   was taken on a loaded host, docs/FAULTS.md). After expiry the
    assist's *ceiling* falls linearly from 1 to 0 over ``ramp_time_s`` — computed from absolute
    time, so a stalled loop's next cycle is already at zero: the assist is zero at most
    ``command_timeout_s + ramp_time_s`` (12 + 8 <= 20 ms, checked) after the last valid command,
@@ -55,6 +58,7 @@ _TAKEN = int(StateFlags.COMMAND_TAKEN)
 #: The budget from the last valid command to zero assist at the hand (IEC 80601-2-78 style
 #: "protective stop" reaction we hold ourselves to).
 ZERO_WITHIN_S = 0.020
+_RING = 256  # samples whose time is kept (> any max_state_lag worth keeping: 20 at 1 kHz)
 
 
 def _positive(name: str, value: float) -> float:
@@ -81,6 +85,9 @@ class SafetyLimits:
     reengage_time_s: float = 0.050
     max_dt_s: float = 0.002  # the longest step any rate integrates over (stalls)
     max_state_lag: int = 20
+    # The same bound in time (20 samples at 1 kHz), on the gateway's clock: when each sample was
+    # taken is known here, so no clock is shared with the assist's machine.
+    max_state_age_s: float = 0.020
     estop_damping_n_s_m: float = 5.0
     estop_max_force_n: float = 3.0
     rearm_ramp_s: float = 0.5  # task force ramps back in over this long after a re-arm
@@ -91,7 +98,7 @@ class SafetyLimits:
             raise ValueError(f"max_force_n={self.max_force_n!r} must be 3 finite values > 0")
         object.__setattr__(self, "max_force_n", axes)
         for name in ("max_force_norm_n", "max_assist_n", "max_rate_n_per_s", "command_timeout_s",
-                     "ramp_time_s", "max_dt_s", "rearm_ramp_s"):  # fmt: skip
+                     "ramp_time_s", "max_dt_s", "rearm_ramp_s", "max_state_age_s"):  # fmt: skip
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
         if not (math.isfinite(self.reengage_time_s) and self.reengage_time_s >= 0):
             raise ValueError(f"reengage_time_s={self.reengage_time_s} must be finite and >= 0")
@@ -139,6 +146,9 @@ class Safety:
         self._gain = 0.0
         self._task_scale = 1.0
         self._last_time_s: float | None = None
+        # when each of the last _RING samples was taken (gateway clock), by state_seq % _RING
+        self._ring_seq = [-1] * _RING
+        self._ring_t = [0.0] * _RING
         self._was_fresh = False
         self.estop_latched = False
         self.estop_reason = ""
@@ -215,6 +225,9 @@ class Safety:
         dt_raw = 0.0 if last is None or now_s < last else now_s - last
         dt = dt_raw if dt_raw < lim.max_dt_s else lim.max_dt_s
         self._last_time_s = now_s
+        ring = state_seq % _RING
+        self._ring_seq[ring] = state_seq
+        self._ring_t[ring] = now_s
         self.latch_requested()
         if self.estop_latched:
             self._pending = None
@@ -306,7 +319,7 @@ class Safety:
         if pending is not None:
             self._pending = None
             lag = state_seq - pending[1]
-            if 0 <= lag <= lim.max_state_lag:
+            if 0 <= lag <= lim.max_state_lag and not self._state_too_old(pending[1], now_s):
                 self._cmd_force, self._cmd_state_seq, self._cmd_expiry_s = pending
                 expiry = self._cmd_expiry_s
                 flags |= _TAKEN  # the record shows when each hold started (fault analysis)
@@ -315,7 +328,8 @@ class Safety:
                 self.stale_cycles += 1
         if expiry is None:
             return 0.0, False, flags | _NO_CMD
-        if state_seq - self._cmd_state_seq > lim.max_state_lag and expiry > now_s:
+        if expiry > now_s and (state_seq - self._cmd_state_seq > lim.max_state_lag
+                               or self._state_too_old(self._cmd_state_seq, now_s)):  # fmt: skip
             expiry = self._cmd_expiry_s = now_s  # the held command went stale: expired now
             flags |= _STALE
         fresh = now_s <= expiry
@@ -327,6 +341,12 @@ class Safety:
             self._was_fresh = False
         ceiling = 1.0 - (now_s - expiry) / lim.ramp_time_s
         return (ceiling if ceiling > 0.0 else 0.0), False, flags | _WATCHDOG
+
+    def _state_too_old(self, seq: int, now_s: float) -> bool:
+        """True if sample ``seq`` was taken more than ``max_state_age_s`` before ``now_s`` (a
+        sample this object never stepped is judged by ``max_state_lag`` alone)."""
+        ring = seq % _RING
+        return self._ring_seq[ring] == seq and now_s - self._ring_t[ring] > self.limits.max_state_age_s
 
     def _rate_limit(self, target, dt: float) -> int:
         """Move the limited command toward ``target`` (norm-clipped) by at most rate·dt."""

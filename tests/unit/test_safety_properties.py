@@ -128,8 +128,10 @@ def test_a_requested_estop_is_latched_at_the_next_step_and_zeroes_assist(script)
 
 
 def test_a_stall_does_not_scale_the_rate_limit():
-    """A 100 ms stall used to let the assist jump 0 → 15 N in one cycle (rate · dt)."""
-    safety = Safety(SafetyLimits(reengage_time_s=0.0))
+    """A 100 ms stall used to let the assist jump 0 → 15 N in one cycle (rate · dt). (The age
+    bound would refuse this command, whose state is 100 ms old: it is lifted here, this is about
+    the rate limit; tests/unit/test_safety_state_age.py is about the age.)"""
+    safety = Safety(SafetyLimits(reengage_time_s=0.0, max_state_age_s=1.0))
     safety.step(0.0, 1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)
     safety.set_command((15.0, 0.0, 0.0), 1, 0.008, 0.100)
     out = safety.step(0.100, 2, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)
