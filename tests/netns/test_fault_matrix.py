@@ -281,12 +281,11 @@ def test_delay_on_the_device_link_below_the_limit_keeps_trials_assisted(clinic, 
 def test_delay_above_the_limit_withdraws_assistance(clinic):
     """Assistance is withdrawn above ~10 ms each way (module doc): (a) stepped from 5 to 30 ms
     mid-trial, the assist goes to zero within the bound and stays there — what still arrives
-    is refused as stale; (b) a whole trial at 30 ms is never assisted.
+    is refused as stale; (b) a whole trial at 12 ms, just above the limit, is never assisted.
 
-    Not asserted at 12 ms, just above the limit: staleness is counted in samples, and a loaded
-    gateway that skips cycles takes commands whose round trip took more than 20 ms but fewer
-    than 20 samples (measured: 1 % of a 12 ms trial assisted on a busy host, 49 % on a very busy
-    one; docs/FAULTS.md)."""
+    (b) failed on a loaded host before the state's age was also bounded in time: a gateway
+    that skips cycles took commands whose round trip took more than 20 ms but fewer than 20
+    samples (49 % of a 12 ms trial assisted, 3.5 % of a 30 ms one; docs/SAFETY.md hazard 15)."""
     print(f"\nwithdrawn above {WITHDRAW_ABOVE_MS:.0f} ms one-way minus half the base round trip "
           f"(max_state_lag {LIMITS.max_state_lag} samples at {RATE_HZ:.0f} Hz, crossed twice)")
     clinic.device_link.set_impairment(Impairment(delay_s=0.005))
@@ -310,7 +309,7 @@ def test_delay_above_the_limit_withdraws_assistance(clinic):
     assert stale > 0, "no command arrived after the step: nothing shows they were refused as stale"
     assert_safe(rows)
 
-    clinic.device_link.set_impairment(Impairment(delay_s=0.030))
+    clinic.device_link.set_impairment(Impairment(delay_s=0.012))
     clinic.device_link.reset_measures()
     number = start_direct_trial(clinic, duration_s=1.5)
     ended = wait_ended(clinic, number)
@@ -318,10 +317,10 @@ def test_delay_above_the_limit_withdraws_assistance(clinic):
     rows, metrics = rows_of(clinic, number)
     stale = int(np.count_nonzero(rows[:, _FLAGS].astype(np.int64) & _STALE))
     share = assisted_share(rows)
-    print(f"(b) 30 ms (measured {link_report(stats)}): assisted {share:.1%} of "
+    print(f"(b) 12 ms (measured {link_report(stats)}): assisted {share:.1%} of "
           f"{len(rows)} cycles, {stale} cycles refused a stale command, ended "
           f"{ended.metrics['end_reason']!r}")  # fmt: skip
-    assert share <= 0.02 and stale > 0  # 0 but for a stray command on a stalled loop (docstring)
+    assert share == 0.0 and stale > 0
     assert ended.metrics["end_reason"] == "timeout"
     assert_safe(rows)
 
