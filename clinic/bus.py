@@ -38,7 +38,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 __all__ = [
     "BusError", "UnknownDevice", "DeviceUnavailable", "Refused", "UnknownModel", "BusTimeout",
     "RecordingPending",
-    "DeviceInfo", "TrialRequest", "TrialRef", "TrialEnded", "RecordingResult", "TrainRequest",
+    "DeviceInfo", "LOOP_FIELDS", "TrialRequest", "TrialRef", "TrialEnded", "RecordingResult", "TrainRequest",
     "JobStatus", "ModelVersion", "TrialSamples", "ClinicBus", "TrialEndedCallback",
     "JobEndedCallback",
 ]
@@ -88,6 +88,13 @@ class DeviceInfo:
     current_trial_id: str | None = None
     kind: str = "unknown"  # e.g. "mujoco" or "hd2"
     last_seen_ns: int | None = None
+    #: Loop health from the last status: the keys of :data:`LOOP_FIELDS` (None: no status yet).
+    loop: dict[str, float] | None = None
+
+
+#: The loop-health figures a device's status carries, as :attr:`DeviceInfo.loop` gives them.
+LOOP_FIELDS = ("loop_rate_hz", "period_jitter_us", "max_lateness_us", "late_cycles",
+               "skipped_cycles", "watchdog_trips", "commands_stale", "uptime_s")
 
 
 @dataclass(frozen=True)
