@@ -154,9 +154,11 @@ def test_watchdog_zeroes_assist_within_20_ms_of_last_command(gateway, zsession, 
     # burst after a late cycle (DeadlineSchedule.max_behind_s), plus one cycle of slack.
     burst_ms = DeadlineSchedule(0.001, 0.0).max_behind_s * 1e3
     assert delay_ms <= 20.0 + burst_ms + 1.0
+    # Counted in the status: the trip, and the commands (however many the load let through:
+    # a count, not a rate — the first status may come 0.5 s after start, mid-way).
     st = wait_for(lambda: listener.status and listener.status[-1].watchdog_trips >= 1
                   and listener.status[-1], 5, what="watchdog trip counted")  # fmt: skip
-    assert st.commands_received > 50
+    assert 1 <= st.commands_received <= answerer.seq
 
 
 @pytest.mark.parametrize("who,overrides", [
