@@ -11,10 +11,11 @@ figures go to docs/FAULTS.md.
 Why assistance stops above some delay on the device link: a command is taken only if the state
 it answers is at most ``SafetyLimits.max_state_lag`` samples old when it arrives (20 at 1 kHz:
 20 ms), and a state's round trip crosses the link twice. So a one-way delay ``d`` withdraws it
-once ``2·d + base round trip > 20 ms``: entirely above ~10 ms (the base round trip through the
-router and the assist is ~1–3 ms). Below that, the round trip's tail (load; the proxy's own
-tail is measured) crosses 20 samples more often as ``d`` grows and trips the watchdog: on a
-loaded 2-core host assistance thins out from ~7 ms (tests/netns/sweep_delay.py). A command is
+once ``2·d + base round trip > 20 ms`` (in samples and, on the gateway's clock, in time):
+entirely from ~9 ms (the base round trip through the router and the assist is ~1–3 ms). Below
+that, the round trip's tail (load; the proxy's own tail is measured) crosses 20 ms more often
+as ``d`` grows and trips the watchdog: on a loaded 2-core host assistance thins out at 7–8 ms
+(tests/netns/sweep_delay.py). A command is
 held at most ``command_timeout_s`` (12 ms; less if its state goes stale first) and then ramps
 out over ``ramp_time_s`` (8 ms).
 """
@@ -279,7 +280,7 @@ def test_delay_on_the_device_link_below_the_limit_keeps_trials_assisted(clinic, 
 
 
 def test_delay_above_the_limit_withdraws_assistance(clinic):
-    """Assistance is withdrawn above ~10 ms each way (module doc): (a) stepped from 5 to 30 ms
+    """Assistance is withdrawn from ~9 ms each way (module doc): (a) stepped from 5 to 30 ms
     mid-trial, the assist goes to zero within the bound and stays there — what still arrives
     is refused as stale; (b) a whole trial at 12 ms, just above the limit, is never assisted.
 

@@ -14,6 +14,9 @@ from rehab.netns import HostPlan, Hosts, in_netns, list_namespaces, namespace_pi
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
+#: a prefix of its own, so these never meet the namespaces of another module's hosts
+PREFIX = "rhntt"
+
 
 @pytest.fixture(autouse=True)
 def namespaces_available():
@@ -33,7 +36,7 @@ def accept_once(sock: socket.socket, got: list) -> None:
 
 
 def test_hosts_reach_each_other_on_their_addresses_only():
-    with Hosts() as hosts:
+    with Hosts(HostPlan(prefix=PREFIX)) as hosts:
         server = hosts.address("server")
         with in_netns(hosts.netns("server")):
             listener = socket.create_server((server, 9100))
@@ -59,13 +62,13 @@ def test_hosts_reach_each_other_on_their_addresses_only():
 def test_what_a_killed_run_left_is_removed_with_its_processes():
     dead = subprocess.Popen(["true"])
     dead.wait()
-    stale = HostPlan(run_id=dead.pid)
+    stale = HostPlan(prefix=PREFIX, run_id=dead.pid)
     stale_ns = stale.host("server").netns
     subprocess.run(["ip", "netns", "add", stale_ns], check=True)
     orphan = subprocess.Popen(["ip", "netns", "exec", stale_ns, "sleep", "30"])
     try:
         assert namespace_pids(stale_ns) == [orphan.pid]
-        with Hosts() as hosts:
+        with Hosts(HostPlan(prefix=PREFIX)) as hosts:
             assert stale_ns not in list_namespaces()
             assert orphan.wait(5) == -9  # SIGKILLed: it was the dead run's
             assert set(hosts.plan.namespaces) <= set(list_namespaces())
