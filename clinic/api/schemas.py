@@ -76,6 +76,19 @@ class TaskPublic(BaseModel):
     parameters: list[ParameterPublic]
 
 
+class DeviceLoopPublic(BaseModel):
+    """The gateway's control loop as its last status reports it (published ~2 Hz)."""
+
+    loop_rate_hz: float = Field(description="Cycles per second over the last status interval.")
+    period_jitter_us: float = Field(description="Std of the cycle period over that interval, µs.")
+    max_lateness_us: float = Field(description="Worst start after its deadline in it, µs.")
+    late_cycles: int = Field(description="Cumulative: cycles started late.")
+    skipped_cycles: int = Field(description="Cumulative: deadlines skipped after a stall.")
+    watchdog_trips: int = Field(description="Cumulative: stale-command watchdog trips.")
+    commands_stale: int = Field(description="Cumulative: cycles whose latest command was too old.")
+    uptime_s: float
+
+
 class DevicePublic(BaseModel):
     device_id: str
     online: bool = Field(description="From the device's Zenoh liveliness token.")
@@ -84,6 +97,8 @@ class DevicePublic(BaseModel):
     current_trial_id: str | None
     kind: str = Field(examples=["mujoco"])
     last_seen_ns: int | None
+    loop: DeviceLoopPublic | None = Field(None, description="Loop health; null until the "
+                                                             "device has published a status.")
 
 
 # ---------------------------------------------------------------- sessions and trials

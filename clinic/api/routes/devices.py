@@ -11,7 +11,7 @@ from fastapi.responses import StreamingResponse
 
 from clinic.api.deps import (BusDep, ClinicDep, PatientReader, Reader, Rearmer, Stopper,
                              audit_note, errors)
-from clinic.api.schemas import DevicePublic
+from clinic.api.schemas import DeviceLoopPublic, DevicePublic
 from clinic.bus import DeviceInfo
 from clinic.service import bus_error
 from clinic.bus import BusError
@@ -30,7 +30,8 @@ KEEPALIVE_S = 15.0
 def _public(info: DeviceInfo) -> DevicePublic:
     return DevicePublic(device_id=info.device_id, online=info.online, state=info.state,
                         faults=list(info.faults), current_trial_id=info.current_trial_id,
-                        kind=info.kind, last_seen_ns=info.last_seen_ns)
+                        kind=info.kind, last_seen_ns=info.last_seen_ns,
+                        loop=DeviceLoopPublic(**info.loop) if info.loop else None)
 
 
 def _call(fn, *args):
