@@ -8,10 +8,12 @@ the audit (see :mod:`clinic.api.audit`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from typing import Annotated
+from urllib.parse import urlencode
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from clinic.api.audit import READ_ONLY_METHODS, begin_action, mark_patient_read
@@ -22,22 +24,24 @@ from clinic.db import Database
 from clinic.repositories import TokenRepo
 from clinic.security import Permission, Role, allowed, parse_token, token_refusal, verify_secret
 from clinic.service import SessionService
+from clinic.stream_tickets import StreamTickets, TicketRefused
 from clinic.telemetry import StreamQuota
 
 __all__ = ["Clinic", "ClinicDep", "ServiceDep", "BusDep", "Caller", "require", "audit_note",
-           "errors", "PatientReader"]
+           "errors", "PatientReader", "StreamReader"]
 
 
 @dataclass
 class Clinic:
-    """What one app instance holds: settings, database, bus, the session service and the
-    telemetry streams open per token."""
+    """What one app instance holds: settings, database, bus, the session service, the
+    telemetry streams open per token and the unused stream tickets."""
 
     settings: Settings
     db: Database
     bus: ClinicBus
     service: SessionService
     streams: StreamQuota
+    tickets: StreamTickets = field(default_factory=StreamTickets)
 
 
 def _clinic(request: Request) -> Clinic:
@@ -133,8 +137,51 @@ def _patient_read(caller: Reader, request: Request) -> Caller:
 #: A reader of patient data (sessions, trials, samples, exports, telemetry, patients): audited.
 PatientReader = Annotated[Caller, Depends(_patient_read)]
 
+def _ticket_caller(request: Request, clinic: Clinic, ticket: str) -> Caller:
+    try:
+        grant = clinic.tickets.redeem(ticket, request.path_params.get("device_id", ""),
+                                      time.monotonic())
+    except TicketRefused as exc:
+        raise _unauthorized(exc.reason) from None
+    with clinic.db.connect() as conn:
+        row = TokenRepo(conn).get(grant.token_id)
+    if row is None:
+        raise _unauthorized(f"the token of this stream ticket ({grant.token_id}) no longer exists")
+    record = request.scope.get("clinic.audit")
+    if record is not None:
+        # the query with the ticket's public id in place of the ticket itself
+        query = [(k, f"id-{grant.ticket_id}" if k == "ticket" else v)
+                 for k, v in request.query_params.multi_items()]
+        record.update(token_id=grant.token_id, role=row["role"], detail=f"?{urlencode(query)}")
+    refusal = token_refusal(row, clinic.service.clock())
+    if refusal is not None:  # revoked or expired since the ticket was issued
+        raise _unauthorized(refusal)
+    return Caller(grant.token_id, Role(row["role"]))
+
+
+def _stream_reader(request: Request, clinic: ClinicDep,
+                   credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+                   ticket: Annotated[str | None, Query(max_length=64, description=
+                                     "A stream ticket (POST /devices/{device_id}/telemetry/"
+                                     "tickets) in place of the Authorization header, for a "
+                                     "browser's EventSource: single use, this device, 30 s."
+                                     )] = None) -> Caller:
+    if ticket is not None:
+        caller = _ticket_caller(request, clinic, ticket)
+    else:
+        caller = _authenticate(request, clinic, credentials)
+    if not allowed(caller.role, Permission.READ):
+        raise HTTPException(403, f"role '{caller.role.value}' may not read")
+    mark_patient_read(request.scope)
+    return caller
+
+
+#: A reader of a telemetry stream, by bearer token or by a stream ticket (audited as a patient
+#: read; the ticket itself is never written to the audit log).
+StreamReader = Annotated[Caller, Depends(_stream_reader)]
+
 _DESCRIPTIONS = {
-    401: "Missing, malformed, unknown, expired or revoked bearer token.",
+    401: "Missing, malformed, unknown, expired or revoked bearer token (or stream ticket).",
     403: "The token's role lacks the permission for this call.",
     404: "The resource named in the path does not exist.",
     409: "Refused by the session state machine, the device or the learner; `detail` says why.",

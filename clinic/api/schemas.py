@@ -101,6 +101,15 @@ class DevicePublic(BaseModel):
                                                              "device has published a status.")
 
 
+class StreamTicketPublic(BaseModel):
+    """A single-use ticket for one telemetry stream of one device (see the ticket route)."""
+
+    ticket: str = Field(description="Shown once; opens one stream, then it is used up.")
+    device_id: str
+    expires_in_s: float = Field(description="Unused, the ticket is refused after this long.")
+    url: str = Field(description="The stream's path with the ticket, for `new EventSource(url)`.")
+
+
 # ---------------------------------------------------------------- sessions and trials
 class SessionCreate(_Request):
     task: TaskId

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Path, Query, Request
+from fastapi import APIRouter, HTTPException, Path, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
-from clinic.api.deps import (BusDep, ClinicDep, PatientReader, Reader, Rearmer, Stopper,
+from clinic.api.deps import (BusDep, ClinicDep, Reader, Rearmer, Stopper, StreamReader,
                              audit_note, errors)
-from clinic.api.schemas import DeviceLoopPublic, DevicePublic
+from clinic.api.schemas import DeviceLoopPublic, DevicePublic, StreamTicketPublic
 from clinic.bus import DeviceInfo
 from clinic.service import bus_error
 from clinic.bus import BusError
@@ -94,16 +95,38 @@ class _SlotStream(StreamingResponse):
             self._release()
 
 
+@router.post("/{device_id}/telemetry/tickets", status_code=201, response_model=StreamTicketPublic,
+             responses=errors(404, 503),
+             summary="A single-use ticket that opens one telemetry stream (for a browser)",
+             description="A browser's `EventSource` cannot send the Authorization header, and a "
+                         "bearer token must never be put in a URL (URLs land in logs). This "
+                         "ticket, passed as `?ticket=` to GET /devices/{device_id}/telemetry, "
+                         "opens one stream of this device within `expires_in_s` (30 s) and "
+                         "is then used up; the token's validity and its stream bound are "
+                         "checked when the stream opens.")
+def telemetry_ticket(device_id: DeviceIdPath, caller: Reader, clinic: ClinicDep,
+                     request: Request, response: Response) -> StreamTicketPublic:
+    _call(clinic.bus.device_status, device_id)
+    issued = clinic.tickets.issue(caller.token_id, device_id, time.monotonic())
+    audit_note(request, f"stream ticket for {device_id}")
+    response.headers["Cache-Control"] = "no-store"
+    return StreamTicketPublic(ticket=issued.ticket, device_id=device_id,
+                              expires_in_s=issued.expires_in_s,
+                              url=f"/devices/{device_id}/telemetry?ticket={issued.ticket}")
+
+
 @router.get("/{device_id}/telemetry", responses={
     **errors(404, 429, 503),
     200: {"description": "`text/event-stream`: `event: state` with a JSON state sample, "
                          "decimated by sample time; `event: end` when the device stream ends.",
           "content": {"text/event-stream": {"schema": {"type": "string"}}}}},
     response_class=StreamingResponse, summary="Live state stream (Server-Sent Events, ~50 Hz)",
-    description="A token may hold `telemetry_streams_per_token` streams (default 4) open at "
-                "once; the next is refused with 429 until one closes. Opening a stream is "
-                "audited (one row per stream).")
-async def telemetry(device_id: DeviceIdPath, caller: PatientReader, clinic: ClinicDep,
+    description="Authenticated by the Authorization header, or by `?ticket=` (a single-use "
+                "stream ticket, for a browser's EventSource). A token may hold "
+                "`telemetry_streams_per_token` streams (default 4) open at once; the next is "
+                "refused with 429 until one closes. Opening a stream is audited (one row per "
+                "stream).")
+async def telemetry(device_id: DeviceIdPath, caller: StreamReader, clinic: ClinicDep,
                     rate_hz: Annotated[float | None, Query(ge=1, le=200, description=
                                        "Decimate to this rate (default: the service's, ~50 Hz)")] = None,
                     max_events: Annotated[int | None, Query(ge=1, le=10_000_000, description=
