@@ -15,7 +15,8 @@ from fastapi import FastAPI
 from clinic.api import error_responses
 from clinic.api.audit import AuditMiddleware, note_interrupted
 from clinic.api.deps import Clinic
-from clinic.api.routes import audit, devices, export, health, models, people, sessions, tasks, tokens, trials
+from clinic.api.routes import (audit, devices, export, health, models, people, screen, sessions,
+                               tasks, tokens, trials)
 from clinic.bus import ClinicBus
 from clinic.config import Settings
 from clinic.db import Database
@@ -46,6 +47,9 @@ Session control of the learning-from-demonstration rehabilitation robot, for cli
 * **Privacy**: patients and therapists are known by pseudonymous ids only (`P-001`, `T-001`);
   request bodies refuse any additional field.
 * **Errors**: 4xx bodies carry `detail` saying what is wrong (422: a list of field errors).
+* **The therapist's screen** is served at `/` (sign in with a token); its live plot opens the
+  telemetry stream with a single-use stream ticket, since a browser's EventSource cannot send
+  the Authorization header.
 """
 
 TAGS = [
@@ -90,7 +94,8 @@ def create_app(settings: Settings, bus: ClinicBus, *, clock: Callable[[], str] =
                               streams=StreamQuota(settings.telemetry_streams_per_token))
     app.state.recovered_trials = [t["trial_id"] for t in recovered]
     error_responses.install(app)
-    for module in (health, tokens, audit, people, tasks, devices, sessions, trials, models, export):
+    for module in (health, tokens, audit, people, tasks, devices, sessions, trials, models, export,
+                   screen):
         app.include_router(module.router)
     app.add_middleware(AuditMiddleware, db=db, clock=clock)
     return app
