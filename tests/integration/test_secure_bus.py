@@ -365,8 +365,13 @@ def test_liveliness_tokens_are_filtered_by_the_acl(clients):
     learner_token = learner.liveliness().declare_token(KEYS.alive("learner", "learner-1"))
     wait_for(lambda: any(s.endswith("rehab/alive/learner/learner-1") for s in seen), 10.0, 0.02,
              "the learner's token at the api")  # fmt: skip
-    present = {str(r.ok.key_expr) for r in api.liveliness().get("rehab/alive/**", timeout=1.0) if r.ok}
-    assert present == {"rehab/alive/learner/learner-1"}, present
+    def present() -> set[str]:
+        return {str(r.ok.key_expr) for r in api.liveliness().get("rehab/alive/**", timeout=2.0) if r.ok}
+
+    # polled: on a loaded host one query may time out before its answer (seen once, empty)
+    found = wait_for(lambda: (p := present()) and "rehab/alive/learner/learner-1" in p and p, 15.0, 0.1,
+                     "the learner's token in a liveliness query")  # fmt: skip
+    assert found == {"rehab/alive/learner/learner-1"}, found
     assert not any("gateway" in s or "evil" in s or "assist" in s for s in seen), seen
     # the stranger cannot observe others' tokens (it sees only its own, locally)
     observed = {str(r.ok.key_expr) for r in stranger.liveliness().get("rehab/alive/**", timeout=1.0) if r.ok}
