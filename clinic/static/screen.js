@@ -99,6 +99,8 @@
       state.devices = await api("GET", "/devices");
     } catch (err) {
       state.token = null;
+      if (err instanceof ApiError && err.status === 401) sessionStorage.removeItem(TOKEN_KEY);
+      $("signin").hidden = false;
       if (err instanceof ApiError) { say(`Sign in refused (${err.status}): ${err.words}`); return; }
       throw err;
     }
@@ -646,5 +648,8 @@
   };
 
   const saved = sessionStorage.getItem(TOKEN_KEY);
-  if (saved) signIn(saved);
+  if (saved) {  // this tab signed in before (a reload): no sign-in form while that is checked
+    $("signin").hidden = true;
+    signIn(saved);
+  }
 })();
