@@ -95,13 +95,16 @@
    * that follows the newest sample ``playoutS`` behind, at the wall clock's pace (±25 % to
    * hold that lag, never more than ``maxLagS`` behind): samples arrive in bursts over a loaded
    * network, and drawing each burst at once would make the trace jump; revealed at the clock's
-   * pace it moves on every frame. A frame with nothing new to show draws nothing. */
+   * pace it moves on every frame (the newest revealed point interpolated between samples). A
+   * frame with nothing new to show draws nothing. */
   class LivePlot {
     constructor(el, { capacity, height, playoutS = 0.15, maxLagS = 0.5 }) {
       this.el = el; this.height = height; this.playoutS = playoutS; this.maxLagS = maxLagS;
       this.buf = new LiveBuffer(capacity);
       this.band = null; this.durationS = 16; this.yLo = -1; this.yHi = 1;
-      this.showX = -Infinity; this.shown = 0; this.dirty = false; this.lastFrame = null;
+      this.showX = -Infinity; this.shown = 0; this.tip = null; this.dirty = false;
+      this.lastFrame = null;
+      this.shownCols = Array.from({ length: 3 }, () => new Float64Array(capacity + 1));
       this.frames = 0; this.draws = 0; this.drawMs = 0;
       const opts = options(widthOf(el), height, () => this.band,
         () => [this.buf.first(), Math.max(this.durationS, Math.min(this.showX, this.buf.last()))],
@@ -152,15 +155,31 @@
         this.showX = Math.min(newest, Math.max(this.showX + dt * pace, newest - this.maxLagS));
       }
       const shown = buf.countUpTo(this.showX);
-      if (shown !== this.shown || this.dirty) {
+      const tip = shown > 0 && shown < buf.n ? this.showX : null;  // inside sample gap
+      if (shown !== this.shown || tip !== this.tip || this.dirty) {
         this.shown = shown;
+        this.tip = tip;
         this.dirty = false;
         const t0 = performance.now();
-        this.u.setData(buf.views(shown));
+        this.u.setData(this.display(shown, tip));
         this.drawMs += performance.now() - t0;
       }
       this.lastFrame = now;
       requestAnimationFrame((t) => this.frame(t));
+    }
+
+    /** The first ``shown`` samples and, at time ``tip`` (or none), the point between the last
+     * of them and the next, interpolated: the trace grows on every frame, not per sample. The
+     * display columns are allocated once, like the buffer's. */
+    display(shown, tip) {
+      const cols = this.buf.cols, out = this.shownCols;
+      for (let j = 0; j < 3; j++) out[j].set(cols[j].subarray(0, shown));
+      if (tip === null) return out.map((c) => c.subarray(0, shown));
+      const x0 = cols[0][shown - 1], x1 = cols[0][shown];
+      const f = x1 > x0 ? (tip - x0) / (x1 - x0) : 1;
+      out[0][shown] = tip;
+      for (let j = 1; j < 3; j++) out[j][shown] = cols[j][shown - 1] + f * (cols[j][shown] - cols[j][shown - 1]);
+      return out.map((c) => c.subarray(0, shown + 1));
     }
 
     resize() { this.u.setSize({ width: widthOf(this.el), height: this.height }); }
