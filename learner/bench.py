@@ -102,12 +102,15 @@ def _batch(args, rng) -> dict:
 def _fit(name, demos) -> dict:
     from learner.impedance_model import ImpedanceModel
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     model = ImpedanceModel().fit(demos)
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+    selection = model.provenance_["selection"]
     return {"data": name, "trials": len(demos), "samples": sum(d.n_samples for d in demos),
             "p": model.p_, "q": model.q_, "k_selected": model.n_components_,
-            "k_tried": list(model.selection_scores_), "seconds": round(elapsed, 3)}
+            "criterion": selection["criterion"], "k_tried": list(model.selection_scores_),
+            "scores": [round(v, 3) for v in model.selection_scores_.values()],
+            "seconds": round(elapsed, 3), "cpu_seconds": round(cpu, 3)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -125,8 +128,10 @@ def run(args: argparse.Namespace) -> int:
     }
     if not args.skip_fit:
         report["fit"] = [
-            _fit("door-size (synthetic door, K by BIC 1..10)", door_demonstrations(5, 1600, seed=args.seed)),
-            _fit("cake-size (synthetic cake, K by BIC 1..10)", cake_demonstrations(25, 600, seed=args.seed)),
+            _fit("door-size (synthetic door, K by held-out demonstrations 1..10)",
+                 door_demonstrations(5, 1600, seed=args.seed)),
+            _fit("cake-size (synthetic cake, K by held-out demonstrations 1..10)",
+                 cake_demonstrations(25, 600, seed=args.seed)),
         ]
     print(json.dumps(report, indent=2))
     return 0

@@ -59,8 +59,11 @@ def _report(model, demos, source: str, fit_s: float) -> None:
     print(f"source        : {source}: {len(demos)} trials, {n} samples, p={model.p_}, q={model.q_}")
     scores = model.selection_scores_
     if len(scores) > 1:
-        print(f"K by BIC      : {model.n_components_}   (on {model.provenance_['selection']['n_samples']} strided samples)")
-        print("BIC           : " + "  ".join(f"K={k}: {v:.1f}" for k, v in scores.items()))
+        selection = model.provenance_["selection"]
+        name = {"heldout_nll": "held-out NLL", "bic": "BIC"}.get(selection["criterion"], selection["criterion"])
+        how = f"{selection['folds']} demonstration folds, 1-SE rule" if "folds" in selection else "strided samples"
+        print(f"K by {name:9s}: {model.n_components_}   ({how}; {selection['n_samples']} rows per fit)")
+        print(f"{name:14s}: " + "  ".join(f"K={k}: {v:.2f}" for k, v in scores.items()))
     else:
         print(f"K (given)     : {model.n_components_}")
     print(f"fit time      : {fit_s:.3f} s")

@@ -7,12 +7,17 @@ k-means initialisation, fixed seed), and means/covariances are mapped back exact
 (``μ = m + s∘μ_z``, ``Σ = diag(s) Σ_z diag(s)``). So ``covariance_reg`` is *relative*: a
 fraction of each dimension's variance.
 
-K (when ``n_components=None``) is chosen by BIC over ``k_range``, fitted on an evenly strided
-subsample of at most ``selection_max_samples`` rows (adjacent samples at 100 Hz are nearly
-duplicates, so this loses little) with the looser EM tolerance ``selection_tol``; the winner is
-then refitted on all samples at ``tol``, warm-started from its subsample solution. (This is what
-makes the door-size fit, 10 candidate K, well under 2 s: sklearn's EM costs ~1 ms per component
-per iteration regardless of n at these sizes, so the iteration count is what matters.) The scores are kept in ``selection_scores_``.
+K (when ``n_components=None``) is chosen over ``k_range`` by ``selection``: ``"heldout"``
+(default) — the held-out-demonstration likelihood of :mod:`learner.selection` (leave one
+demonstration out, at most ``selection_folds`` folds; lower negative log-likelihood per sample is
+better); ``"bic"`` — BIC, which on 100 Hz demonstrations sits at the top of the range (see
+:mod:`learner.selection`), and is what a fit on a single trial falls back to. Candidate fits use
+an evenly strided subsample of at most ``selection_max_samples`` rows (adjacent samples at 100 Hz
+are nearly duplicates, so this loses little) with the looser EM tolerance ``selection_tol``; the
+winner is then fitted on such a subsample of all rows and refitted on all of them at ``tol``,
+warm-started from it. (sklearn's EM costs ~1 ms per component per iteration regardless of n at
+these sizes, so the iteration count is what matters.) The scores are kept in
+``selection_scores_`` and, with the criterion and the folds, in ``provenance_["selection"]``.
 
 Predict (Theorem 1, eq. 6–8, exact law of total covariance): see :mod:`learner.gmr` and, for the
 compiled single-sample path and the out-of-support fallback, :mod:`learner.gmr_query`.
@@ -32,11 +37,14 @@ from threadpoolctl import threadpool_limits
 
 from learner.gmr import MIXTURE_COVARIANCES
 from learner.gmr_query import DEFAULT_SUPPORT_LEVELS, ForcePredictor, Prediction
+from learner.selection import CandidateMixture, heldout_scores, one_standard_error_k, strided
 from learner.serialization import ModelFormatError, decode_model, encode_model
 
 __all__ = ["ImpedanceModel"]
 
 _LEARNED = ("weights_", "means_", "covariances_")
+#: How K is chosen when ``n_components`` is None (module doc).
+SELECTIONS = ("heldout", "bic")
 
 
 def _dimension_names(p: int, q: int) -> list[str]:
@@ -68,8 +76,10 @@ class ImpedanceModel(BaseEstimator):
         tol: float = 1e-3,
         random_state: int | None = None,
         min_trials: int = 2,
-        selection_max_samples: int = 1000,
+        selection_max_samples: int = 500,
         selection_tol: float = 1e-2,
+        selection: str = "heldout",
+        selection_folds: int = 5,
         mixture_covariance: str = "total",
         support_levels: tuple[float, float] | None = DEFAULT_SUPPORT_LEVELS,
         clamp_time: bool = True,
@@ -83,6 +93,8 @@ class ImpedanceModel(BaseEstimator):
         self.min_trials = min_trials
         self.selection_max_samples = selection_max_samples
         self.selection_tol = selection_tol
+        self.selection = selection
+        self.selection_folds = selection_folds
         self.mixture_covariance = mixture_covariance
         self.support_levels = support_levels
         self.clamp_time = clamp_time
@@ -136,7 +148,7 @@ class ImpedanceModel(BaseEstimator):
         # One BLAS/OpenMP thread: at these sizes threads gain nothing, and on a shared machine
         # their spin-waiting made the door fit ~10x slower (9.5 s vs 0.9 s measured here).
         with threadpool_limits(limits=1):
-            gm, scores, n_select = self._select_and_fit(z, candidates)
+            gm, scores, selection = self._select_and_fit(z, candidates, sizes)
         self.weights_ = gm.weights_.copy()
         self.means_ = center + gm.means_ * scale
         cov = gm.covariances_ * np.outer(scale, scale)
@@ -149,8 +161,7 @@ class ImpedanceModel(BaseEstimator):
             "trial_ids": [str(i) for i in ids],
             "trial_samples": sizes,
             "n_samples": int(x.shape[0]),
-            "selection": {"criterion": "bic", "n_samples": n_select,
-                          "k": list(scores), "bic": list(scores.values())},
+            "selection": selection,
             "em": {"converged": bool(gm.converged_), "iterations": int(gm.n_iter_),
                    "seed": self._seed()},
             "fit_time_s": time.perf_counter() - start,
@@ -171,6 +182,8 @@ class ImpedanceModel(BaseEstimator):
             raise ValueError(f"n_components must be None or >= 1; got {self.n_components!r}")
         if not self.covariance_reg >= 0:
             raise ValueError(f"covariance_reg must be >= 0; got {self.covariance_reg!r}")
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"selection must be one of {SELECTIONS}; got {self.selection!r}")
         if self.mixture_covariance not in MIXTURE_COVARIANCES:
             raise ValueError(f"mixture_covariance must be one of {MIXTURE_COVARIANCES}; got {self.mixture_covariance!r}")
 
@@ -208,31 +221,43 @@ class ImpedanceModel(BaseEstimator):
             random_state=self._seed(), **init,
         )
 
-    def _select_and_fit(self, z: np.ndarray, candidates: list[int]):
-        """BIC over ``candidates`` on a strided subsample, then the winner on all rows."""
-        stride = max(1, int(np.ceil(z.shape[0] / max(int(self.selection_max_samples), 1))))
-        sub = z[::stride]
-        scores: dict[int, float] = {}
-        fits = {}
+    def _select_and_fit(self, z: np.ndarray, candidates: list[int], sizes: list[int]):
+        """Score ``candidates`` (held-out demonstrations, or BIC), then fit the winner on all rows.
+
+        Returns (fitted mixture, {K: score}, the provenance of the choice).
+        """
+        sub = strided(z, self.selection_max_samples)
         # A looser tolerance while comparing K; the winner's refit uses ``tol``.
-        tol = self.tol if stride == 1 else max(float(self.tol), float(self.selection_tol))
+        tol = self.tol if sub.shape[0] == z.shape[0] else max(float(self.tol), float(self.selection_tol))
+        heldout = self.selection == "heldout" and len(candidates) > 1 and len(sizes) >= 2
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            for k in candidates:
-                if k > sub.shape[0]:
-                    break
-                gm = self._mixture(k, tol).fit(sub)
-                scores[k] = float(gm.bic(sub))
-                fits[k] = gm
-            best = min(scores, key=scores.get)
-            if stride == 1:
-                return fits[best], scores, int(sub.shape[0])
-            warm = fits[best]
+            if heldout:
+                scores, detail = heldout_scores(z, sizes, candidates, self.selection_max_samples, tol,
+                                                int(self.selection_folds), float(self.covariance_reg))
+                best, lowest, se = one_standard_error_k(scores, detail["per_fold"])
+                warm = CandidateMixture(best, float(self.covariance_reg), tol).fit(sub)
+                selection = {"criterion": "heldout_nll", "rule": "one_standard_error", "n_samples": int(sub.shape[0]),
+                             "k": list(scores), "heldout_nll": list(scores.values()), "chosen_k": best,
+                             "lowest_nll_k": lowest, "standard_error": se, **detail}
+            else:
+                scores, fits = {}, {}
+                for k in candidates:
+                    if k > sub.shape[0]:
+                        break
+                    fits[k] = self._mixture(k, tol).fit(sub)
+                    scores[k] = float(fits[k].bic(sub))
+                best = min(scores, key=scores.get)
+                warm = fits[best]
+                selection = {"criterion": "bic", "n_samples": int(sub.shape[0]), "k": list(scores),
+                             "bic": list(scores.values()), "chosen_k": int(best)}
+            if sub.shape[0] == z.shape[0] and not heldout:
+                return warm, scores, selection
             gm = self._mixture(
                 best, self.tol, weights_init=warm.weights_, means_init=warm.means_,
                 precisions_init=warm.precisions_,
             ).fit(z)
-        return gm, scores, int(sub.shape[0])
+        return gm, scores, selection
 
     # -- construction without EM -------------------------------------------------------------
     @classmethod

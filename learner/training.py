@@ -96,6 +96,8 @@ def train_package(
         "trials": [t.trial_uid for t in trials],
         "n_components": int(model.n_components_),
         "selection_scores": {str(k): float(v) for k, v in getattr(model, "selection_scores_", {}).items()},
+        # how K was chosen: the criterion, its curve over K, the folds (the figure draws it)
+        "selection": getattr(model, "provenance_", {}).get("selection"),
         "fit_time_s": round(fit_s, 4),
         "rate_hz": spec.rate_hz,
         **(metadata or {}),

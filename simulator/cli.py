@@ -4,9 +4,9 @@
 
 For each task: generate the therapist set (door 5 × 16 s, cake 25 × 6 s, logged at 100 Hz),
 write it with ``learner.demonstration_io.save_demonstrations`` to ``DIR/<task>/``, fit
-``learner.impedance_model.ImpedanceModel`` (K chosen by BIC), save the model to
-``DIR/<task>_model.bin`` and a summary to ``DIR/<task>_summary.json``, and print K, the BIC
-scores and the fit quality (RMSE of the GMR mean against the recorded force; share of samples
+``learner.impedance_model.ImpedanceModel`` (K chosen by held-out demonstrations, see
+``learner.selection``), save the model to ``DIR/<task>_model.bin`` and a summary to
+``DIR/<task>_summary.json``, and print K, the selection scores and the fit quality (RMSE of the GMR mean against the recorded force; share of samples
 within ±2σ). ``--realtime-factor`` times how much faster than real time one device steps.
 """
 
@@ -67,7 +67,8 @@ def _simulate_task(task_name: str, out: Path, seed: int, trials: int | None) -> 
         "task": task_name, "trials": len(demos), "seed": seed,
         "samples_per_trial": [d.n_samples for d in demos], "completed": completed,
         "n_components": int(model.n_components_),
-        "bic": {str(k): float(v) for k, v in sorted(model.selection_scores_.items())},
+        "selection_criterion": model.provenance_["selection"]["criterion"],
+        "selection_scores": {str(k): float(v) for k, v in sorted(model.selection_scores_.items())},
         "eq2_max_error_m": _eq2_error_m(demos),
         **fit_quality(model, demos),
     }
@@ -79,7 +80,8 @@ def _print_summary(s: dict) -> None:
     fmt = lambda xs: "[" + ", ".join(f"{x:.3f}" for x in xs) + "]"  # noqa: E731
     print(f"{s['task']}: {s['trials']} demonstrations × ~{int(np.mean(s['samples_per_trial']))} samples at 100 Hz "
           f"({s['completed']}/{s['trials']} completed the task)")
-    print(f"  K = {s['n_components']}   BIC: " + ", ".join(f"K={k}: {v:.1f}" for k, v in s["bic"].items()))
+    name = {"heldout_nll": "held-out NLL per sample", "bic": "BIC"}.get(s["selection_criterion"], s["selection_criterion"])
+    print(f"  K = {s['n_components']}   {name}: " + ", ".join(f"K={k}: {v:.2f}" for k, v in s["selection_scores"].items()))
     print(f"  fit: RMSE {fmt(s['rmse_n'])} N (force std {fmt(s['force_std_n'])} N), "
           f"within ±2σ {fmt(s['within_2sigma'])}")
     print(f"  eq. 2 hand estimate vs true hand (nominal Γ, Ψ): max error {s['eq2_max_error_m'] * 1e3:.3f} mm")

@@ -70,11 +70,14 @@ def test_joint_order_is_force_hand_time(small_cake):
 
 
 # -- fitting ------------------------------------------------------------------------------------
-def test_door_fit_selects_k_by_bic_and_predicts_the_demonstrated_force(door):
+def test_door_fit_selects_k_by_held_out_demonstrations_and_predicts_the_demonstrated_force(door):
+    from learner.selection import one_standard_error_k
+
     demos, model = door
     assert list(model.selection_scores_) == list(range(1, 11))
-    best = min(model.selection_scores_, key=model.selection_scores_.get)
-    assert model.n_components_ == best
+    selection = model.provenance_["selection"]
+    chosen, _, _ = one_standard_error_k(model.selection_scores_, selection["per_fold"])
+    assert model.n_components_ == chosen
     demo = demos[2]
     mean, cov = model.predict(demo.hand_position_m, demo.elapsed_s)
     assert mean.shape == (demo.n_samples, 1) and cov.shape == (demo.n_samples, 1, 1)
@@ -215,7 +218,7 @@ def test_naive_gmr_far_away_is_overconfident(door):
 def test_blend_is_monotone_and_single_matches_batch(door):
     demos, model = door
     h0, t0 = demos[0].hand_position_m[600], float(demos[0].elapsed_s[600])
-    offsets = np.linspace(0.0, 0.5, 60)
+    offsets = np.linspace(0.0, 1.0, 60)  # far enough to leave the broadest component's support
     hs, ts = h0 + offsets[:, None], np.full(60, t0)
     batch = model.predict_detail(hs, ts)
     assert batch.support[0] == 1.0 and batch.support[-1] == 0.0

@@ -19,7 +19,7 @@ def test_simulate_door_writes_set_model_and_summary(tmp_path, capsys):
     code = cli.run(_args(["--task", "door", "--trials", "2", "--out", str(tmp_path), "--seed", "1"]))
     assert code == 0
     out = capsys.readouterr().out
-    assert "K = " in out and "BIC" in out and "within ±2σ" in out
+    assert "K = " in out and "held-out NLL" in out and "within ±2σ" in out
     demos = load_demonstrations(tmp_path / "door")
     assert len(demos) == 2 and demos[0].n_samples == 1600 and demos[0].q == 1
     summary = json.loads((tmp_path / "door_summary.json").read_text())
