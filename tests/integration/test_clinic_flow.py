@@ -56,7 +56,7 @@ class System:
         token = subprocess.run([sys.executable, "-m", "rehab.cli", "api", "create-admin-token",
                                 "--db", str(self.db)], capture_output=True, text=True, check=True,
                                timeout=60).stdout.strip().splitlines()[0]
-        g.start("api", "api", "--port", str(self.api_port), "--db", str(self.db), "--connect", ep)
+        self.start_api()
         self.client = httpx.Client(base_url=f"http://127.0.0.1:{self.api_port}", timeout=15.0,
                                    headers={"Authorization": f"Bearer {token}"})
         self.session = open_as(self.credentials, "api", ep, 60.0)
@@ -72,6 +72,10 @@ class System:
                    check=g.check)
         wait_until(lambda: self.alive("assist") and self.alive("learner"), 30,
                    "the assist and learner tokens", check=g.check)
+
+    def start_api(self) -> None:
+        self.group.start("api", "api", "--port", str(self.api_port), "--db", str(self.db),
+                         "--connect", self.endpoint)
 
     def start_learner(self) -> None:
         self.group.start("learner", "learner", "--data", str(self.data), "--connect", self.endpoint)
@@ -301,3 +305,30 @@ def test_gateway_killed_mid_demonstration_ends_trial_device_lost(system):
     refused = s.learner("trials", {"session_id": sid})["refused"]
     assert any(r.startswith("device_lost:") for r in refused.values()), refused
     wait_until(lambda: s.get(f"/devices/{DEVICE}")["state"] == "idle", 10, "the device idle")
+
+
+def test_api_killed_mid_trial_restarts_with_no_trial_left_running_and_its_audit_intact(system):
+    """Issue 12: SIGKILL of the REST service during a trial, then a restart: the trial is not
+    left running (ended 'service restarted' and stopped on the device), the audit of the start
+    is on disk, and the session accepts and completes a new trial."""
+    s = system
+    session = s.post("/sessions", {"task": "door", "patient_id": "P-001", "therapist_id": "T-001",
+                                   "device_id": DEVICE, "parameters": {"duration_s": 8.0}})
+    sid = session["session_id"]
+    trial = s.post(f"/sessions/{sid}/demonstrations", {"seed": 5})
+    wait_until(lambda: s.get(f"/devices/{DEVICE}")["current_trial_id"] == trial["trial_id"], 10,
+               "the device to run the demonstration", check=s.group.check)
+    s.group.kill("api")
+    s.start_api()
+    wait_until(lambda: s.client.get("/health").status_code == 200, 60, "the restarted API",
+               check=s.group.check)
+    ended = s.get(f"/trials/{trial['trial_id']}")
+    assert ended["status"] == "aborted" and ended["reason"] == "service restarted", ended
+    # stopped on the device too: nothing runs that no one watches
+    wait_until(lambda: s.get(f"/devices/{DEVICE}")["state"] == "idle", 30, "the device idle",
+               check=s.group.check)
+    started = [a for a in s.get("/audit", params={"limit": 1000})
+               if a["method"] == "POST" and a["path"] == f"/sessions/{sid}/demonstrations"]
+    assert started and started[-1]["outcome"] == 201, started
+    again = s.ended(s.post(f"/sessions/{sid}/demonstrations", {"seed": 6})["trial_id"], 60, True)
+    assert again["status"] == "finished" and again["recording_accepted"] is True, again
