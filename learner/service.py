@@ -187,6 +187,10 @@ class LearnerService:
             self.stats["trials_refused"] += 1
             self.refusals[recording.trial_uid] = str(exc)
             log.warning("trial refused: %s", exc)
+        except OSError as exc:  # disk full, read-only, gone: say so; atomic_write left no file
+            self.stats["trials_refused"] += 1
+            self.refusals[recording.trial_uid] = f"trial {recording.trial_uid} could not be stored: {exc}"
+            log.error("trial %s not stored: %s", recording.trial_uid, exc)
         finally:
             with self._lock:
                 self._finishing.discard(recording.trial_uid)
@@ -242,7 +246,7 @@ class LearnerService:
                 self.refusals.pop(uid, None)
                 self.stats["trials_caught_up"] += 1
                 log.info("caught up trial %s from %s's record", uid, device)
-            except RecordingRefused as exc:
+            except (RecordingRefused, OSError) as exc:
                 self.refusals[uid] = str(exc)
                 log.warning("trial not caught up: %s", exc)
 

@@ -16,7 +16,7 @@ from wire.messages import ControlRequest
 
 @pytest.fixture
 def learner(tmp_path):
-    session = NetworkSettings(mode="peer").open_session()  # no endpoints: nothing leaves the process
+    session = NetworkSettings(mode="peer", connect=(), insecure=True).open_session()  # no endpoints: nothing leaves the process
     service = LearnerService(session, Keys("rehab", "hd2-1"), tmp_path, specs={})
     yield service
     service.close()
