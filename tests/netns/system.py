@@ -50,6 +50,13 @@ ROUTER_PORT = 7447
 API_PORT = 8080
 
 
+#: the settings file deploy/<host role>/ ships for each service (tests/unit/test_deploy_files.py
+#: checks each parses and names only real options)
+DEPLOY = ROOT / "deploy"
+DEPLOY_FILES = {"router": "router.toml", "gateway": f"gateway-{DEVICE}.toml",
+                "assist": f"assist-{DEVICE}.toml", "learner": "learner.toml", "api": "api.toml"}
+
+
 def port_open_in(netns: str, host: str, port: int) -> bool:
     """True if something accepts TCP connections on ``host:port`` inside ``netns`` now."""
     with in_netns(netns):
@@ -178,8 +185,13 @@ class ThreeHostClinic:
         registry.promote("door", version.version_id)
 
     def run(self, role: str, name: str, *job_args: str):
-        """Start ``rehab <job_args>`` on host ``role`` as service ``name``."""
-        return self.group.start(name, *job_args, launcher=self.hosts.launcher(role))
+        """Start ``rehab <job_args>`` on host ``role`` as service ``name``, from the settings
+        file ``deploy/`` ships for it on that host (``--config``); the flags given here — this
+        run's addresses, files and the MuJoCo stand-in — and the certificates' REHAB_TLS_*
+        override the file's production values, as a clinic's own overrides would."""
+        shipped = DEPLOY / role / DEPLOY_FILES[job_args[0]]
+        return self.group.start(name, job_args[0], "--config", str(shipped), *job_args[1:],
+                                launcher=self.hosts.launcher(role))
 
     def start_assist(self):
         return self.run("edge-box", "assist", "assist", "--device-id", DEVICE, "--connect",
