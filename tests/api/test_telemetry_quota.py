@@ -47,6 +47,9 @@ def test_the_stream_beyond_the_bound_is_429_and_a_closed_one_frees_its_slot(api)
             assert refused.json()["detail"] == (f"token {viewer_id} already has {LIMIT} telemetry "
                                                 "streams open (the limit); close one before "
                                                 "opening another")
+        # a browser asks for a stream ticket first: refused there too, in the same words
+        ticket = api.call("POST", "/devices/sim-1/telemetry/tickets", token=viewer)
+        assert ticket.status_code == 429 and "telemetry streams open (the limit)" in ticket.json()["detail"]
         with contextlib.ExitStack() as other:  # the bound is per token
             assert _open(api, other, api.admin).status_code == 200
         first.close()  # the client goes away: the server notices and frees the slot

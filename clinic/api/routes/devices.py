@@ -95,8 +95,13 @@ class _SlotStream(StreamingResponse):
             self._release()
 
 
+def _streams_full(token_id: str, limit: int) -> str:
+    return (f"token {token_id} already has {limit} telemetry streams open (the limit); "
+            "close one before opening another")
+
+
 @router.post("/{device_id}/telemetry/tickets", status_code=201, response_model=StreamTicketPublic,
-             responses=errors(404, 503),
+             responses=errors(404, 429, 503),
              summary="A single-use ticket that opens one telemetry stream (for a browser)",
              description="A browser's `EventSource` cannot send the Authorization header, and a "
                          "bearer token must never be put in a URL (URLs land in logs). This "
@@ -107,6 +112,10 @@ class _SlotStream(StreamingResponse):
 def telemetry_ticket(device_id: DeviceIdPath, caller: Reader, clinic: ClinicDep,
                      request: Request, response: Response) -> StreamTicketPublic:
     _call(clinic.bus.device_status, device_id)
+    # A browser's EventSource cannot read the status of a refused stream: refuse here, where the
+    # page can show the API's words, when the stream could not open anyway.
+    if clinic.streams.open_streams(caller.token_id) >= clinic.streams.per_token:
+        raise HTTPException(429, _streams_full(caller.token_id, clinic.streams.per_token))
     issued = clinic.tickets.issue(caller.token_id, device_id, time.monotonic())
     audit_note(request, f"stream ticket for {device_id}")
     response.headers["Cache-Control"] = "no-store"
@@ -134,9 +143,7 @@ async def telemetry(device_id: DeviceIdPath, caller: StreamReader, clinic: Clini
     _call(clinic.bus.device_status, device_id)
     rate = min(rate_hz or clinic.settings.telemetry_rate_hz, clinic.settings.telemetry_rate_hz)
     if not clinic.streams.acquire(caller.token_id):
-        raise HTTPException(429, f"token {caller.token_id} already has "
-                                 f"{clinic.streams.per_token} telemetry streams open (the limit); "
-                                 "close one before opening another")
+        raise HTTPException(429, _streams_full(caller.token_id, clinic.streams.per_token))
 
     async def events():
         decimator, queue, sent = Decimator(rate), asyncio.Queue(maxsize=1000), 0
