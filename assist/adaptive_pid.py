@@ -1,22 +1,44 @@
-"""The assistance law (paper eq. 10–12): a PID on the force error with variability-scheduled gains.
+"""The assistance law (paper eq. 10–12): a PID on the force error, coupled to the therapist's variability.
 
-Per axis j, with the therapist's expected force μ_j and spread σ_j from the model and the live
-force f_j the patient applies::
+Per axis j, with the therapist's expected force μ_j and spread σ_j from the model, the live
+force f_j the patient applies and the band half-width w_j = b·σ_j (b = ``band_sigmas``, 2 by
+default: the ±2σ band the reports use)::
 
     e_j      = μ_j − f_j                                   (eq. 11)
-    K_j(t)   = clamp(K0 − K' (s_j − |e_j|), 0, K_max)       (eq. 12, likewise I and D)
     f_assist = K e + I ∫e dt + D de/dt                      (eq. 10), saturated per axis
 
-where ``s_j`` is the spread term. The paper prints ``s = Σ²`` (a variance, N²) against ``|e|``
-(N), which mixes units; the text's intent is "gains below K0 inside the therapist's spread, K0 at
-its edge, above K0 outside". Two forms are offered:
+How the variability enters is ``coupling``:
 
-* ``"sigma"`` (default) — ``s_j = b·σ_j`` with σ_j = sqrt(Σ̂_jj) in newtons and ``b`` the band
-  half-width in standard deviations (default 2, the ±2σ band the reports use). Unit-consistent:
-  K' is in 1/N, and K = K0 exactly at the band's edge whatever the force scale.
-* ``"variance"`` — the literal ``s_j = Σ̂_jj``; kept for comparison with the paper only.
+* ``"band"`` (default) — assist as needed (issue 14). With y_j = e_j − f_assist,j the error of
+  the force the task receives (patient plus robot) and dz(v) = sign(v)·max(|v| − w, 0) the dead
+  zone of the band:
 
-With ``adaptive=False`` the gains stay at K0, I0, D0 (the fixed-gain baseline of the reports).
+  - the error the law closes is measured to the band's edge, not its mean: the proportional term
+    acts on dz(ē − c) (ē the patient's error low-passed over ``error_filter_s``, c the integral
+    and derivative terms), the fast integral on I·dz(y): nothing is added while the task
+    receives a force inside the range the therapist showed;
+  - the fast integral *leaks* toward zero while y is inside the band, at
+    ``leak_per_s``·(1 − y²/w²) (the forgetting term of Wolbrecht et al. 2008, full at the centre
+    and zero at the edge, so it is continuous), handing back help no longer needed;
+  - a slow integral of the error to the *mean*, ``recentre_per_s``·y, removes a deficit that
+    persists (the therapist's band is the spread of their force at each moment, not a licence to
+    stay 2σ short for the whole trial: a task held at the band's edge, e.g. a door 0.3 N short
+    of the therapist's hold force, is never done). It is driven only as the patient's own error
+    leaves the band and forgets, at the leak rate, while the patient alone is inside it;
+  - the gains are scheduled on ρ = y²/w² (eq. 12 written with e² against Σ², dimensionless):
+    ``K = clamp(K0 + K'(ρ − 1), 0, K_max)`` — below K0 inside the band, K0 at its edge, above it
+    outside (likewise I and D; K' here has no unit). On the task's error, not the patient's own:
+    the assistance unloads the patient's hand (the handle is pushed ahead of it), so the
+    patient's own error stays outside the band under any law and a schedule on it only ever
+    raises the gains.
+* ``"gains"`` — eq. 12 as printed, the gain schedule alone on the error to the mean:
+  ``K = clamp(K0 − K'(s − |e|), 0, K_max)`` with the spread term ``s`` of ``form``:
+  ``"sigma"`` — ``s = b·σ`` in newtons, unit-consistent (K' in 1/N, K = K0 at the band's edge);
+  ``"variance"`` — the literal ``s = Σ̂_jj`` (N² against N), for comparison with the paper only.
+  This is the law as it was before the band coupling (issue 14), unchanged.
+
+With ``adaptive=False`` the law ignores the variability altogether: gains K0, I0, D0, error to
+the mean, no leak — the fixed-gain PID baseline of the reports (whatever ``coupling`` says).
 
 The integral accumulates the gain-weighted error ∫ I(t) e dt (in newtons) rather than I(t)·∫e,
 so the force it holds does not jump when the adaptive gain changes (bumpless scheduling).
@@ -24,11 +46,16 @@ Anti-windup: it is clamped to ±``integral_limit_n`` and frozen while the output
 the direction of the error (conditional integration).
 
 Cooperative form (``own_output_n`` given): the task receives the patient's force *plus* the
-assistance, so the integral closes the residual e − f_assist (the therapist's force against the
-total the task receives) and the proportional term's algebraic loop through the robot's own
-output, u = K(e − u) + ∫ + D ė, is solved exactly: u = (K e + ∫ + D ė) / (1 + K). K then sets
-the share K/(1+K) of the patient's shortfall given at once, I how fast the rest follows; at rest
-u equals the shortfall. Without ``own_output_n`` the law is eq. 10 as printed.
+assistance, so the integral closes the residual y = e − f_assist (the therapist's force against
+the total the task receives) and the proportional term's algebraic loop through the robot's own
+output is solved exactly. With the error to the mean, u = K(e − u) + c (c the integral and
+derivative terms) gives u = (K e + c)/(1 + K); with the error to the band, u = K·dz(e − u) + c
+gives u = c + K/(1 + K)·dz(e − c) (continuous in e, exact on either side of the edge). K sets
+the share K/(1+K) of the shortfall given at once, I how fast the rest follows. At rest the task
+receives the therapist's mean with the error to the mean; with the band coupling the task is
+first brought to the band's near edge (fast) and then to the mean (``recentre_per_s``) while the
+patient is short by more than the band, and nothing is added while the patient alone is inside
+it. Without ``own_output_n`` the law is eq. 10 as printed.
 
 This module is pure: no clock, no I/O.
 """
@@ -40,7 +67,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["PidGains", "AdaptivePidSettings", "AdaptivePid", "PidTerms"]
+__all__ = ["COUPLINGS", "PidGains", "AdaptivePidSettings", "AdaptivePid", "PidTerms"]
+
+#: How the therapist's variability enters the law (module doc).
+COUPLINGS = ("band", "gains")
 
 
 @dataclass(frozen=True)
@@ -70,23 +100,47 @@ class PidGains:
 
 @dataclass(frozen=True)
 class AdaptivePidSettings:
-    """Everything that shapes the assistance law; validated at construction."""
+    """Everything that shapes the assistance law; validated at construction.
+
+    ``coupling`` "band" (default) or "gains" (eq. 12 as printed; module doc); ``form`` is the
+    spread term of the "gains" coupling. The band coupling's own: ``leak_per_s`` the forgetting
+    rate (1/s) at the band's centre, ``recentre_per_s`` the slow integral gain (1/s) on the error
+    to the mean, ``error_filter_s`` the time constant of the patient error its proportional term
+    sees.
+    """
 
     gains: PidGains = field(default_factory=PidGains)
     adaptive: bool = True
+    coupling: str = "band"
     form: str = "sigma"
     band_sigmas: float = 2.0
+    leak_per_s: float = 5.0
+    recentre_per_s: float = 3.0
+    error_filter_s: float = 0.03
     derivative_filter_s: float = 0.05
     integral_limit_n: float = 8.0
     force_limit_n: float = 12.0
 
     def __post_init__(self) -> None:
+        if self.coupling not in COUPLINGS:
+            raise ValueError(f"coupling must be one of {COUPLINGS}; got {self.coupling!r}")
         if self.form not in ("sigma", "variance"):
             raise ValueError(f"form must be 'sigma' or 'variance'; got {self.form!r}")
+        if self.coupling == "band" and self.form != "sigma":
+            raise ValueError(f"the band coupling measures the error in σ (form 'sigma'); got form {self.form!r}")
         for name in ("band_sigmas", "derivative_filter_s", "integral_limit_n", "force_limit_n"):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be finite and > 0; got {value!r}")
+        for name in ("leak_per_s", "recentre_per_s", "error_filter_s"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be finite and ≥ 0; got {value!r}")
+
+    @property
+    def uses_band(self) -> bool:
+        """True when the law measures the error to the band (adaptive, band coupling)."""
+        return self.adaptive and self.coupling == "band"
 
 
 @dataclass(frozen=True)
@@ -103,6 +157,15 @@ class PidTerms:
 
 def _clip(value: float, lo: float, hi: float) -> float:
     return lo if value < lo else (hi if value > hi else value)
+
+
+def _outside(value: float, width: float) -> float:
+    """The dead zone: how far ``value`` lies beyond ±``width`` (0 inside), signed."""
+    if value > width:
+        return value - width
+    if value < -width:
+        return value + width
+    return 0.0
 
 
 class AdaptivePid:
@@ -122,19 +185,33 @@ class AdaptivePid:
         self._slope = (g.k_slope, g.i_slope, g.d_slope)
         self._top = (g.k_max, g.i_max, g.d_max)
         self._band = settings.band_sigmas if settings.form == "sigma" else 1.0
+        self._uses_band = settings.uses_band
         self.reset()
 
     def reset(self) -> None:
         """Forget the integral, the derivative filter and the previous error."""
         self._integral = [0.0] * self.p  # ∫ I(t) e dt, N
+        self._slow_integral = [0.0] * self.p  # band coupling: the slow integral of the error to the mean, N
+        self._e_filtered: list[float] | None = None  # band coupling: low-passed patient error, N
         self._d_filtered = [0.0] * self.p  # filtered de/dt, N/s
         self._last_error: list[float] | None = None
 
     def _axis_gains(self, error: float, spread: float) -> tuple[float, float, float]:
-        if not self.settings.adaptive:
+        settings = self.settings
+        if not settings.adaptive:
             return self._base
-        gap = self._band * spread - (error if error >= 0.0 else -error)
         (k0, i0, d0), (ks, is_, ds), (kt, it, dt) = self._base, self._slope, self._top
+        if settings.coupling == "band":
+            width = self._band * spread
+            # ρ − 1 with ρ = e²/w²: −1 at the centre, 0 at the edge; a band of zero width is
+            # all edge (the gains go to their top for any error, as ρ → ∞ would).
+            if width > 0.0:
+                excess = error * error / (width * width) - 1.0
+            else:
+                excess = math.inf if error != 0.0 else 0.0
+            return (_clip(k0 + ks * excess, 0.0, kt), _clip(i0 + is_ * excess, 0.0, it),
+                    _clip(d0 + ds * excess, 0.0, dt))
+        gap = self._band * spread - (error if error >= 0.0 else -error)
         return (_clip(k0 - ks * gap, 0.0, kt), _clip(i0 - is_ * gap, 0.0, it), _clip(d0 - ds * gap, 0.0, dt))
 
     def gains(self, error_n, spread) -> np.ndarray:
@@ -150,6 +227,8 @@ class AdaptivePid:
         actually applied at this sample: given, the law is the cooperative form (module doc);
         None, eq. 10 as printed.
         """
+        if self._uses_band:
+            return self._step_band(expected_force_n, measured_force_n, spread, dt_s, own_output_n)
         cfg = self.settings
         limit, i_limit = cfg.force_limit_n, cfg.integral_limit_n
         alpha = dt_s / (cfg.derivative_filter_s + dt_s) if dt_s > 0 else 0.0
@@ -183,3 +262,69 @@ class AdaptivePid:
             ks.append(k), is_.append(i), ds.append(d)
         self._last_error = errors
         return PidTerms(tuple(forces), tuple(errors), tuple(ks), tuple(is_), tuple(ds), saturated)
+
+    def _step_band(self, expected_force_n, measured_force_n, spread, dt_s: float, own_output_n) -> PidTerms:
+        """``step`` for the band coupling (module doc), axis by axis."""
+        cfg = self.settings
+        limit, i_limit, band, leak, slow = (cfg.force_limit_n, cfg.integral_limit_n, self._band, cfg.leak_per_s,
+                                            cfg.recentre_per_s)
+        alpha = dt_s / (cfg.derivative_filter_s + dt_s) if dt_s > 0 else 0.0
+        beta = dt_s / (cfg.error_filter_s + dt_s) if dt_s > 0 and cfg.error_filter_s > 0 else 1.0
+        cooperative = own_output_n is not None
+        last, smooth = self._last_error, self._e_filtered
+        if smooth is None:
+            smooth = self._e_filtered = [float(expected_force_n[j]) - float(measured_force_n[j]) for j in range(self.p)]
+        forces, errors, beyonds, ks, is_, ds = [], [], [], [], [], []
+        saturated = False
+        for j in range(self.p):
+            error = float(expected_force_n[j]) - float(measured_force_n[j])
+            sigma = float(spread[j])
+            width = band * sigma if sigma > 0.0 else 0.0
+            # What the task receives against the therapist: the schedule, the integrals and the
+            # forgetting all act on it (the patient's own error is inflated by the assistance,
+            # which unloads the hand).
+            task = error - float(own_output_n[j]) if cooperative else error
+            k, i, d = self._axis_gains(task, sigma)
+            beyond = _outside(error, width)
+            if last is not None and dt_s > 0:
+                self._d_filtered[j] += alpha * ((beyond - last[j]) / dt_s - self._d_filtered[j])
+            smooth[j] += beta * (error - smooth[j])
+            residual = _outside(task, width)
+            weight = 1.0 - (task / width) ** 2 if residual == 0.0 and width > 0.0 else 0.0
+            # The patient alone inside the band needs nothing: the slow integral is driven only
+            # once the patient's own (smoothed) error is outside the band (fully from one band
+            # width beyond its edge), and forgets while it is inside.
+            outside = _clip(abs(_outside(smooth[j], width)) / width, 0.0, 1.0) if width > 0.0 else 1.0
+            alone = 1.0 - (smooth[j] / width) ** 2 if width > 0.0 and abs(smooth[j]) < width else 0.0
+            held, held_slow = self._integral[j], self._slow_integral[j]
+            proposed = held + (i * residual - leak * weight * held) * dt_s
+            proposed_slow = held_slow + (slow * task * outside - leak * alone * held_slow) * dt_s
+            unsaturated = self._band_output(proposed + proposed_slow + d * self._d_filtered[j], smooth[j], k, width,
+                                            cooperative)
+            # Conditional integration, each integral in the direction it would push.
+            high, low = unsaturated > limit, unsaturated < -limit
+            fast = held if (high and residual > 0) or (low and residual < 0) else proposed
+            slow_part = held_slow if (high and task > 0) or (low and task < 0) else proposed_slow
+            self._integral[j] = _clip(fast, -i_limit, i_limit)
+            self._slow_integral[j] = _clip(slow_part, -i_limit, i_limit)
+            output = self._band_output(self._integral[j] + self._slow_integral[j] + d * self._d_filtered[j], smooth[j], k,
+                                       width, cooperative)
+            if output > limit or output < -limit:
+                saturated = True
+                output = limit if output > 0 else -limit
+            forces.append(output)
+            errors.append(error)
+            beyonds.append(beyond)
+            ks.append(k), is_.append(i), ds.append(d)
+        self._last_error = beyonds  # the derivative acts on the error to the band
+        return PidTerms(tuple(forces), tuple(errors), tuple(ks), tuple(is_), tuple(ds), saturated)
+
+    @staticmethod
+    def _band_output(held: float, error: float, k: float, width: float, cooperative: bool) -> float:
+        """The assistance for the integral and derivative terms ``held`` and the patient error.
+
+        Cooperative: u = K·dz(e − u) + held solved exactly, u = held + K/(1+K)·dz(e − held).
+        """
+        if cooperative:
+            return held + k / (1.0 + k) * _outside(error - held, width)
+        return k * _outside(error, width) + held

@@ -24,9 +24,11 @@ Two choices of :class:`AssistLaw` depart from the printed equations, each kept a
   unloads the patient's measured force, which raises e — the assist runs away to saturation.
   ``"cooperative"`` (default) integrates e − f_assist, the therapist's force against the total
   the task receives, and solves the proportional term's loop through the robot's own output
-  exactly (``assist.adaptive_pid``), which converges to the patient's shortfall. The gains are
-  always scheduled on the *patient's* deviation f_therapist − f_patient: little help while the
-  patient is inside the therapist's band, firm help outside it.
+  exactly (``assist.adaptive_pid``). How the therapist's variability shapes it is the PID's
+  ``coupling``: ``"band"`` (default) measures the error to the edge of the ±2σ band, lets the
+  help leak away while the force is inside it and schedules the gains on the task's error;
+  ``"gains"`` is eq. 12 as printed (gains scheduled on the patient's deviation, error to the
+  mean), which converges to the patient's whole shortfall like the fixed-gain baseline.
 """
 
 from __future__ import annotations

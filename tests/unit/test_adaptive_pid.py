@@ -45,7 +45,7 @@ def test_fixed_gain_mode_ignores_spread():
 
 
 def test_variance_form_uses_the_literal_variance():
-    pid = AdaptivePid(AdaptivePidSettings(form="variance"), p=1)
+    pid = AdaptivePid(AdaptivePidSettings(coupling="gains", form="variance"), p=1)
     # spread is a variance here: |e| equal to it gives exactly K0.
     assert pid.gains(np.array([4.0]), np.array([4.0]))[0, 0] == pytest.approx(1.0)
 
@@ -89,6 +89,12 @@ def test_derivative_is_filtered_against_sensor_noise():
 def test_settings_are_validated():
     with pytest.raises(ValueError, match="form"):
         AdaptivePidSettings(form="sigma2")
+    with pytest.raises(ValueError, match="coupling"):
+        AdaptivePidSettings(coupling="mahalanobis")
+    with pytest.raises(ValueError, match="band coupling"):
+        AdaptivePidSettings(form="variance")  # the band is measured in σ
+    with pytest.raises(ValueError, match="leak_per_s"):
+        AdaptivePidSettings(leak_per_s=-1.0)
     with pytest.raises(ValueError, match="k0"):
         PidGains(k0=float("nan"))
     with pytest.raises(ValueError, match="exceeds"):
@@ -186,12 +192,16 @@ def test_trial_performance_measures():
     assert empty["patient_share"] == 1.0 and empty["force_rmse_n"] is None
 
 
-def test_cooperative_error_converges_to_the_shortfall():
+@pytest.mark.parametrize("coupling", ["band", "gains"])
+def test_cooperative_error_converges_to_the_shortfall(coupling):
     # The patient pushes 1 N of the therapist's 4 N; whatever the robot adds counts toward the 4 N.
-    ctl = controller_with_model(mean=4.0, sigma=0.2)
+    # Far outside the band, the band law too gives the whole shortfall: at once up to the band's
+    # edge, the rest as its slow integral takes over from the leaking fast one (~5 s here).
+    ctl = AssistController(AdaptivePidSettings(coupling=coupling))
+    ctl.set_model(PreparedModel(ConstantModel(mean=4.0, sigma=0.2), axes=(0,), stiffness_n_m=200.0, damping_n_s_m=5.0))
     ctl.start_trial(1, True)
     applied = (0.0, 0.0, 0.0)
-    for k in range(4000):
+    for k in range(8000):
         out = ctl.step(1, k * DT, vec(), vec(), vec(), vec(1.0), applied)
         applied = out.force_n
     assert applied[0] == pytest.approx(3.0, abs=0.05)
@@ -216,3 +226,108 @@ def test_assist_law_is_validated():
         AssistLaw(reference="position")
     with pytest.raises(ValueError, match="error"):
         AssistLaw(error="total")
+
+
+# -- the band coupling (issue 14) and the printed law kept beside it ----------------------------
+def run_pid(settings, patient_force, mean=4.0, sigma=0.5, seconds=3.0, p_force=None):
+    """Cooperative loop on one axis: the assist applied is the one computed the sample before.
+    ``patient_force(t)`` is the patient's own force; returns (times, assists) as arrays."""
+    pid = AdaptivePid(settings, p=1)
+    own, times, out = 0.0, [], []
+    for n in range(int(seconds / DT)):
+        t = n * DT
+        own = pid.step([mean], [patient_force(t)], [sigma], DT, [own]).force_n[0]
+        times.append(t), out.append(own)
+    return np.asarray(times), np.asarray(out)
+
+
+BAND = AdaptivePidSettings()
+FIXED = AdaptivePidSettings(adaptive=False)
+
+
+def test_band_law_leaks_its_help_away_once_the_patient_is_inside_the_band():
+    # 1 s far short (1 N of the therapist's 4 N), then the patient alone is 0.5 N short: inside
+    # the ±2σ = ±1 N band. The band law hands the help back; the fixed law keeps closing to 4 N.
+    def patient(t):
+        return 1.0 if t < 1.0 else 3.5
+
+    t, band = run_pid(BAND, patient)
+    _, fixed = run_pid(FIXED, patient)
+    assert band[t < 1.0].max() > 2.0  # it did help while the patient was far outside
+    late = t > 2.5
+    assert np.abs(band[late]).max() < 0.05
+    assert fixed[late].mean() == pytest.approx(0.5, abs=0.05)
+
+
+def test_band_law_adds_nothing_for_a_patient_inside_the_band_from_the_start():
+    _, band = run_pid(BAND, lambda t: 3.4)  # 0.6 N short of 4 N, band ±1 N
+    _, fixed = run_pid(FIXED, lambda t: 3.4)
+    assert np.abs(band).max() < 1e-9
+    assert fixed[-1] == pytest.approx(0.6, abs=0.02)
+
+
+def test_band_law_is_firm_outside_the_band():
+    # 3 N short with a ±1 N band: at once the band law gives at least what fixed gains give (its
+    # gains are above K0 while the task is outside the band), and at rest the whole shortfall.
+    t, band = run_pid(BAND, lambda t: 1.0, seconds=4.0)
+    _, fixed = run_pid(FIXED, lambda t: 1.0, seconds=4.0)
+    assert band[0] >= fixed[0] > 1.0
+    assert band[-1] == pytest.approx(3.0, abs=0.05) and fixed[-1] == pytest.approx(3.0, abs=0.05)
+
+
+def test_band_law_is_continuous_across_the_band_edge():
+    # The patient's force ramps slowly out through the band's edge and back: no jump.
+    t, band = run_pid(BAND, lambda t: 3.5 - 2.0 * min(t, 3.0 - t), seconds=3.0)
+    assert band.max() > 1.0
+    assert np.abs(np.diff(band)).max() < 0.02
+
+
+def test_band_gains_are_scheduled_on_the_normalised_squared_error():
+    pid = make_pid()
+    g, sigma = pid.settings.gains, np.array([0.5])  # band half-width 1 N
+    centre, edge, out = (pid.gains(np.array([e]), sigma)[:, 0] for e in (0.0, 1.0, 2.0))
+    assert centre[0] == pytest.approx(g.k0 - g.k_slope)  # ρ = 0
+    assert edge[0] == pytest.approx(g.k0)  # ρ = 1
+    assert out[0] == pytest.approx(g.k0 + 3 * g.k_slope)  # ρ = 4
+
+
+def _drive(settings, cooperative):
+    """The pre-issue-14 regression input: two axes, moving targets, spreads and forces."""
+    pid = AdaptivePid(settings, p=2)
+    out, own = [], [0.0, 0.0]
+    for n in range(1500):
+        t = n * 1e-3
+        mean = [3.0 + math.sin(2 * t), -1.0 + 0.5 * math.cos(3 * t)]
+        force = [1.0 + 0.8 * math.sin(5 * t), -0.2 * math.sin(t)]
+        sd = [0.2 + 0.1 * math.sin(t), 0.3]
+        spread = sd if settings.form == "sigma" else [v * v for v in sd]
+        own = list(pid.step(mean, force, spread, 1e-3, own if cooperative else None).force_n)
+        out.append(own)
+    return [out[i] for i in (10, 500, 1499)]
+
+
+# Outputs of assist/adaptive_pid.py as of commit 32d8e23 (before the band coupling) on _drive.
+_PRINTED = {
+    ("sigma", True): [(1.292722932831, -0.248476089105), (2.035155615204, -0.65790596316),
+                      (1.86494950733, -0.986415538866)],
+    ("sigma", False): [(3.698105984291, -0.493662699115), (11.092439531568, -2.253184998327),
+                       (9.936405452841, -8.338853564923)],
+    ("variance", True): [(1.335554359567, -0.278114150167), (2.067150250122, -0.692099216872),
+                         (1.813348112141, -0.982824070564)],
+    ("variance", False): [(4.071757692093, -0.626293546446), (12.0, -2.791512397586),
+                          (10.289538063143, -9.274244560959)],
+}
+_FIXED = [(1.013264553716, -0.255004649686), (1.792096744754, -0.641939116595),
+          (1.929310501, -0.981539183704)]
+
+
+@pytest.mark.parametrize("form, cooperative", list(_PRINTED))
+def test_printed_law_is_unchanged_when_selected(form, cooperative):
+    got = _drive(AdaptivePidSettings(coupling="gains", form=form), cooperative)
+    np.testing.assert_allclose(got, _PRINTED[(form, cooperative)], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("coupling", ["band", "gains"])
+def test_fixed_gain_baseline_is_unchanged_whatever_the_coupling(coupling):
+    got = _drive(AdaptivePidSettings(adaptive=False, coupling=coupling), True)
+    np.testing.assert_allclose(got, _FIXED, rtol=0, atol=1e-9)

@@ -71,10 +71,13 @@ def test_healthy_control_gets_little_assistance(door):
     assert healthy["patient_share"] > 0.9
 
 
+PRINTED = AdaptivePidSettings(coupling="gains")  # eq. 12's gain schedule on the error to the mean
+
+
 def test_printed_law_runs_away_on_a_compliant_hand(door):
     # eq. 10–11 as printed (PID on f_therapist − f_patient): the assistance unloads the hand,
     # which raises the error, which raises the assistance — it ends pinned at its limit.
-    _, literal = trial(door, "patient-1", law=AssistLaw(error="patient"))
+    _, literal = trial(door, "patient-1", law=AssistLaw(error="patient"), settings=PRINTED)
     _, cooperative = trial(door, "patient-1")
     assert literal["peak_assist_n"] == pytest.approx(AdaptivePidSettings().force_limit_n)
     assert literal["patient_share"] < cooperative["patient_share"]
@@ -123,3 +126,42 @@ def test_the_law_completes_without_oscillation_with_stream_delay(door, delay_per
     assert swing[1] <= max(swing[0], 1e-3), swing
     print(f"\ndelay {delay_periods} x 4 ms: total variation {variation:.1f} N "
           f"(per-sample loop {base_variation:.1f} N), per-sample swing by half {swing}")
+
+
+def _record(door, person, settings):
+    """The 1 kHz record of one offline trial (not cached)."""
+    task, prepared = door
+    ctl = AssistController(settings, AssistLaw())
+    ctl.set_model(prepared)
+    ctl.start_trial(1, True)
+    applied = {"force": (0.0, 0.0, 0.0)}
+
+    def assist_fn(reading, t):
+        out = ctl.step(1, t, reading.position_m, reading.velocity_m_s, reading.acceleration_m_s2,
+                       reading.force_n, applied["force"])
+        applied["force"] = out.force_n
+        return np.array(out.force_n)
+
+    return run_trial(task, make_person(person, task), seed=11, assist=assist_fn, duration_s=task.time_limit_s)
+
+
+def _share_until_done(record) -> float:
+    """Patient share up to completion, as a reproduction that ends on success reports it."""
+    done = record.time_s <= record.time_s[0] + record.metrics.completion_time_s
+    f = np.abs(record.force_n[done, 0]).sum()
+    return float(f / (f + np.abs(record.assist_force_n[done, 0]).sum()))
+
+
+@pytest.mark.parametrize("person", ["patient-1", "patient-2"])
+def test_band_law_leaves_the_patient_more_of_the_work_than_fixed_gains(door, person):
+    """Same person, seed and model, only the law differs (issue 14): both complete, and up to
+    completion the band law leaves the patient at least 0.05 more of the work (the printed
+    eq. 12 law is shown beside)."""
+    band = _record(door, person, AdaptivePidSettings())
+    fixed = _record(door, person, AdaptivePidSettings(adaptive=False))
+    assert band.metrics.completed and fixed.metrics.completed
+    shares = {name: _share_until_done(r) for name, r in (("band", band), ("fixed", fixed))}
+    assert shares["band"] >= shares["fixed"] + 0.05, shares
+    printed = _share_until_done(_record(door, person, PRINTED))
+    print(f"\n{person}: patient share until done: band {shares['band']:.3f}, fixed {shares['fixed']:.3f}, "
+          f"printed eq. 12 {printed:.3f}")
