@@ -145,7 +145,7 @@ def run_experiment(client: ClinicClient, exp: Experiment, progress: Progress, gr
                            f"demonstration {i + 1}/{plan.demonstrations}")
         demo_trials.append(trial)
     exp.demos = [s for s in (_samples(client, t) for t in demo_trials) if "error" not in s]
-    progress.say(task, "training the model (K by BIC) and promoting it")
+    progress.say(task, "training the model (K by held-out demonstrations) and promoting it")
     job = client.train(demo_session["session_id"], promote=True)
     job = client.wait_job(job["job_id"], timeout_s=120, check=group.check)
     if job["state"] != "succeeded":
@@ -180,12 +180,13 @@ def run_experiment(client: ClinicClient, exp: Experiment, progress: Progress, gr
             client.adopt_model(session["session_id"], version_id)
         progress.say(task, f"reproduction phase: {person}")
         reproduce(session["session_id"], person, False, k=k); k += 1
-        reproduce(session["session_id"], person, True, k=k); k += 1
+        reproduce(session["session_id"], person, True, k=k)
         if plan.fixed_gain_comparison:
-            try:
-                reproduce(session["session_id"], person, True, controller="fixed", k=k); k += 1
+            try:  # the same person, seed and model as the adaptive trial: only the law differs
+                reproduce(session["session_id"], person, True, controller="fixed", k=k)
             except ApiError as exc:
                 exp.notes.append(f"fixed-gain comparison unavailable: {exc}")
+        k += 1
         client.complete(session["session_id"])
     healthy = client.create_session(task, PATIENT_IDS["healthy"], THERAPIST, exp.device_id)
     client.adopt_model(healthy["session_id"], version_id)
@@ -324,7 +325,8 @@ def build_report(experiments: list[Experiment], run_dir: Path, variant: str, sta
         figures = []
         if exp.profile:
             for name, draw in (
-                (f"fig2_{exp.plan.task}_model.png", lambda p: figure_model(exp.plan.task, exp.profile, exp.demos, p)),
+                (f"fig2_{exp.plan.task}_model.png", lambda p: figure_model(
+                    exp.plan.task, exp.profile, exp.demos, p, (exp.model.get("metadata") or {}).get("selection"))),
                 (f"fig_{exp.plan.task}_reproduction.png", lambda p: figure_reproduction(exp.plan.task, exp.profile, exp.trials, p)),
                 (f"fig_{exp.plan.task}_force_position.png",
                  lambda p: figure_force_position(exp.plan.task, exp.demos, exp.trials, list(exp.profile["axes"]), p)),

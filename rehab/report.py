@@ -14,9 +14,20 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["band_at", "trial_entry", "task_claims", "write_report"]
+__all__ = ["band_at", "trial_entry", "task_claims", "fixed_gain_comparison", "write_report"]
 
 BAND_SIGMAS = 2.0
+#: The adaptive law must leave each patient at least this much more of the work than the
+#: fixed-gain law on the same person, seed and model (patient share, both trials completed) ...
+SHARE_MARGIN = 0.05
+#: ... and give at most this fraction of the fixed law's mean assistance while the patient's own
+#: force is inside the therapist's band.
+INSIDE_BAND_RATIO = 0.5
+#: The healthy control receives less than this fraction of the patients' mean assistance.
+HEALTHY_RATIO = 0.10
+#: The adaptive law's assist may vary at most this many times as much per second as the fixed
+#: law's on the same trial (the smoothness criterion of tests/unit/test_assist_on_physics.py).
+ROUGHNESS_RATIO = 1.5
 
 
 def band_at(profile: dict, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -50,6 +61,7 @@ def sample_measures(samples: dict, profile: dict) -> dict:
     inside = np.all(np.abs(patient_err) <= BAND_SIGMAS * sd, axis=1)
     total_err = patient_err - a
     assist = np.linalg.norm(a, axis=1)
+    duration = float(t[-1] - t[0])
     patient = np.linalg.norm(f, axis=1)
     total = patient.sum() + assist.sum()
     return {
@@ -63,6 +75,9 @@ def sample_measures(samples: dict, profile: dict) -> dict:
         "mean_assist_inside_band_n": float(assist[inside].mean()) if inside.any() else None,
         "mean_assist_outside_band_n": float(assist[~inside].mean()) if (~inside).any() else None,
         "share_of_samples_outside_band": float(np.mean(~inside)),
+        # how much the assist moves, per second of trial (an oscillation shows as a large value)
+        "assist_variation_n_per_s": float(np.linalg.norm(np.diff(a, axis=0), axis=1).sum() / duration)
+        if duration > 0 else None,
     }
 
 
@@ -86,7 +101,8 @@ def trial_entry(person: str, assist: bool, trial: dict, samples: dict | None, pr
         live = metrics.get(key)
         entry[key] = float(live) if isinstance(live, (int, float)) and math.isfinite(live) else from_series.get(key)
     entry["measures_source"] = "live" if all(isinstance(metrics.get(k), (int, float)) for k in _LIVE) else "series"
-    for key in ("mean_assist_inside_band_n", "mean_assist_outside_band_n", "share_of_samples_outside_band"):
+    for key in ("mean_assist_inside_band_n", "mean_assist_outside_band_n", "share_of_samples_outside_band",
+                "assist_variation_n_per_s"):
         entry[key] = from_series.get(key)
     # continuity of the assistance, from the gateway's own 1 kHz record (gateway.trials)
     for key in ("watchdog_trips", "assist_dropouts", "watchdog_dropouts", "max_assist_step_n"):
@@ -127,12 +143,13 @@ def task_claims(trials: list[dict], sweep: list[dict]) -> dict:
     healthy = _find(trials, "healthy", True)
     patient_assist = [t["mean_assist_n"] for t in assisted.values() if t is not None and t["mean_assist_n"] is not None]
     if healthy is not None and patient_assist:
-        # Little = under a quarter of what the patients receive on average; the ratio to the
+        # Little = under HEALTHY_RATIO of what the patients receive on average; the ratio to the
         # least-assisted patient is reported beside it.
         mean_patient = sum(patient_assist) / len(patient_assist)
         ratio = healthy["mean_assist_n"] / max(mean_patient, 1e-9)
         claims["healthy_receives_little_assistance"] = {
-            "holds": ratio < 0.25, "healthy_mean_assist_n": healthy["mean_assist_n"],
+            "holds": ratio < HEALTHY_RATIO, "criterion": f"ratio < {HEALTHY_RATIO}",
+            "healthy_mean_assist_n": healthy["mean_assist_n"],
             "patients_mean_assist_n": mean_patient, "ratio": ratio,
             "least_assisted_patient_mean_assist_n": min(patient_assist),
             "ratio_to_least_assisted": healthy["mean_assist_n"] / max(min(patient_assist), 1e-9)}
@@ -154,28 +171,61 @@ def task_claims(trials: list[dict], sweep: list[dict]) -> dict:
             "holds": all(t.get("watchdog_dropouts") == 0 for t in nominal),
             "watchdog_dropouts": by_trial("watchdog_dropouts"),
             "watchdog_trips": by_trial("watchdog_trips"),
-            "max_assist_step_n": max((t.get("max_assist_step_n") or 0.0) for t in nominal)}
+            "max_assist_step_n": max((t.get("max_assist_step_n") or 0.0) for t in nominal),
+            # the largest change of the applied assist between two 1 kHz samples (N per ms)
+            "max_assist_step_n_by_trial": by_trial("max_assist_step_n")}
         # The same fall whatever its cause, the control law's own included (reported beside it:
         # a law that releases its help within 20 ms is felt at the hand too).
         claims["assistance_never_falls_abruptly"] = {
             "holds": all(t.get("assist_dropouts") == 0 for t in nominal),
             "falls": by_trial("assist_dropouts"), "of_which_watchdog": by_trial("watchdog_dropouts")}
-    comparisons = {}
-    for p in patients:
-        adaptive, fixed = assisted.get(p), _find(trials, p, True, controller="fixed")
-        if adaptive is not None and fixed is not None:
-            comparisons[p] = {
-                "same_completion": adaptive["completed"] == fixed["completed"],
-                "adaptive_patient_share": adaptive["patient_share"], "fixed_patient_share": fixed["patient_share"],
-                "adaptive_mean_assist_n": adaptive["mean_assist_n"], "fixed_mean_assist_n": fixed["mean_assist_n"]}
-    if comparisons:
-        claims["adaptive_leaves_patient_larger_share_than_fixed"] = {
-            "holds": all(c["same_completion"] and c["adaptive_patient_share"] is not None
-                         and c["fixed_patient_share"] is not None
-                         and c["adaptive_patient_share"] > c["fixed_patient_share"]
-                         for c in comparisons.values()),  # a missing share never holds
-            "by_patient": comparisons}
+    claims.update(fixed_gain_comparison(patients, assisted, {p: _find(trials, p, True, "fixed") for p in patients}))
     return claims
+
+
+def _ratio(a, b) -> float | None:
+    return None if a is None or b is None or b <= 0 else a / b
+
+
+def fixed_gain_comparison(patients: list[str], adaptive: dict, fixed: dict) -> dict:
+    """The adaptive law against the fixed-gain law, patient by patient (same person, seed and
+    model): both trials must be complete for either claim to hold, and a missing measure never
+    holds. Returns the three claims (empty without a single adaptive/fixed pair)."""
+    pairs = {p: (adaptive.get(p), fixed.get(p)) for p in patients
+             if adaptive.get(p) is not None and fixed.get(p) is not None}
+    if not pairs:
+        return {}
+    share, inside, rough = {}, {}, {}
+    for p, (a, f) in pairs.items():
+        both = bool(a["completed"] and f["completed"])
+        gain = None if a["patient_share"] is None or f["patient_share"] is None \
+            else a["patient_share"] - f["patient_share"]
+        share[p] = {"both_complete": both, "adaptive_patient_share": a["patient_share"],
+                    "fixed_patient_share": f["patient_share"], "gain": gain,
+                    "adaptive_mean_assist_n": a["mean_assist_n"], "fixed_mean_assist_n": f["mean_assist_n"],
+                    "holds": both and gain is not None and gain >= SHARE_MARGIN}
+        ratio = _ratio(a.get("mean_assist_inside_band_n"), f.get("mean_assist_inside_band_n"))
+        inside[p] = {"both_complete": both, "adaptive_inside_band_n": a.get("mean_assist_inside_band_n"),
+                     "fixed_inside_band_n": f.get("mean_assist_inside_band_n"), "ratio": ratio,
+                     "holds": both and ratio is not None and ratio <= INSIDE_BAND_RATIO}
+        variation = _ratio(a.get("assist_variation_n_per_s"), f.get("assist_variation_n_per_s"))
+        rough[p] = {"adaptive_variation_n_per_s": a.get("assist_variation_n_per_s"),
+                    "fixed_variation_n_per_s": f.get("assist_variation_n_per_s"), "ratio": variation,
+                    "adaptive_max_assist_step_n": a.get("max_assist_step_n"),
+                    "fixed_max_assist_step_n": f.get("max_assist_step_n"),
+                    "holds": variation is not None and variation <= ROUGHNESS_RATIO}
+    return {
+        "adaptive_leaves_patient_larger_share_than_fixed": {
+            "holds": all(v["holds"] for v in share.values()), "criterion": f"gain >= {SHARE_MARGIN}, both complete",
+            "by_patient": share},
+        "adaptive_assists_less_inside_band_than_fixed": {
+            "holds": all(v["holds"] for v in inside.values()),
+            "criterion": f"adaptive/fixed mean assist inside the band <= {INSIDE_BAND_RATIO}, both complete",
+            "by_patient": inside},
+        "adaptive_no_rougher_than_fixed": {
+            "holds": all(v["holds"] for v in rough.values()),
+            "criterion": f"adaptive/fixed assist variation per second <= {ROUGHNESS_RATIO}", "by_patient": rough},
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -194,14 +244,34 @@ def _plt():
     return plt
 
 
-def figure_model(task: str, profile: dict, demos: list[dict], path: Path) -> None:
-    """Fig. 2: what the model learnt — E[r|h,t] surface (1-D task) or E[r|t] ± 2σ per axis."""
+def _selection_panel(ax, selection: dict) -> None:
+    """The component-selection curve (held-out NLL or BIC against K), the chosen K marked."""
+    key = "heldout_nll" if "heldout_nll" in selection else "bic"
+    ks, values = selection.get("k") or [], selection.get(key) or []
+    ax.plot(ks, values, "o-", color="#444444", ms=3)
+    chosen = selection.get("chosen_k")
+    if chosen in ks:
+        ax.plot([chosen], [values[ks.index(chosen)]], "o", color="#d62728", ms=7, label=f"chosen K = {chosen}")
+        ax.legend(fontsize=7)
+    if key == "heldout_nll" and selection.get("standard_error") is not None and values:
+        ax.axhline(min(values) + selection["standard_error"], color="#bbbbbb", lw=0.8, ls="--")
+    ax.set_xlabel("K (components)")
+    ax.set_ylabel("held-out NLL per sample" if key == "heldout_nll" else "BIC")
+    folds = selection.get("folds")
+    ax.set_title("K by held-out demonstrations" + (f" ({folds} folds, 1-SE rule)" if folds else "")
+                 if key == "heldout_nll" else "K by BIC", fontsize=9)
+
+
+def figure_model(task: str, profile: dict, demos: list[dict], path: Path, selection: dict | None = None) -> None:
+    """Fig. 2: what the model learnt — E[r|h,t] surface (1-D task) or E[r|t] ± 2σ per axis —
+    and, given the model's ``selection`` provenance, the curve K was chosen on."""
     plt = _plt()
     axes = list(profile["axes"])
     surface = profile.get("surface")
+    extra = 1 if selection and selection.get("k") else 0
     if surface:
-        fig = plt.figure(figsize=(11, 4.2))
-        ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+        fig = plt.figure(figsize=(11 + 4 * extra, 4.2))
+        ax3 = fig.add_subplot(1, 2 + extra, 1, projection="3d")
         hh, tt = np.meshgrid(surface["hand_m"], surface["time_s"])
         mean, std = np.asarray(surface["mean_n"]), np.asarray(surface["std_n"])
         ax3.plot_surface(hh * 100, tt, mean, cmap="viridis", alpha=0.8, linewidth=0)
@@ -210,15 +280,15 @@ def figure_model(task: str, profile: dict, demos: list[dict], path: Path) -> Non
             ax3.plot(x[:, 0] * 100, t, f[:, 0], color="k", lw=0.6)
         ax3.set_xlabel("hand position h (cm)"), ax3.set_ylabel("time t (s)"), ax3.set_zlabel("force r (N)")
         ax3.set_title(f"{task}: GMR mean E[r | h, t] and demonstrations")
-        ax = fig.add_subplot(1, 2, 2)
+        ax = fig.add_subplot(1, 2 + extra, 2)
         im = ax.pcolormesh(hh * 100, tt, std, shading="auto", cmap="magma")
         fig.colorbar(im, ax=ax, label="σ (N)")
         ax.set_xlabel("hand position h (cm)"), ax.set_ylabel("time t (s)"), ax.set_title("variability σ(h, t)")
     else:
-        fig, ax_list = plt.subplots(1, len(axes), figsize=(4.2 * len(axes), 3.6), squeeze=False)
+        fig, ax_list = plt.subplots(1, len(axes) + extra, figsize=(4.2 * (len(axes) + extra), 3.6), squeeze=False)
         grid = np.asarray(profile["time_s"])
         mean, std = np.asarray(profile["mean_n"]), np.asarray(profile["std_n"])
-        for j, ax in enumerate(ax_list[0]):
+        for j, ax in enumerate(ax_list[0][:len(axes)]):
             ax.fill_between(grid, mean[:, j] - 2 * std[:, j], mean[:, j] + 2 * std[:, j], color="#bbbbbb", label="±2σ")
             ax.plot(grid, mean[:, j], color="k", label="E[r | t]")
             for d in demos:
@@ -226,6 +296,8 @@ def figure_model(task: str, profile: dict, demos: list[dict], path: Path) -> Non
                 ax.plot(t, f[:, j], color="#d62728", lw=0.4, alpha=0.5)
             ax.set_title(f"{task}: force {_AXIS[axes[j]]}"), ax.set_xlabel("time (s)"), ax.set_ylabel("N")
         ax_list[0][0].legend(loc="best", fontsize=8)
+    if extra:
+        _selection_panel(fig.add_subplot(1, 3, 3) if surface else ax_list[0][-1], selection)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,6 +1,8 @@
 """The report's verdicts are computed by tested functions: each claim can hold and can fail."""
 
-from rehab.report import task_claims, trial_entry
+import pytest
+
+from rehab.report import fixed_gain_comparison, task_claims, trial_entry
 
 PROFILE = {"axes": [0], "time_s": [0.0, 1.0], "mean_n": [[1.0], [1.0]], "sigma_n": [[0.1], [0.1]]}
 
@@ -44,3 +46,50 @@ def test_fixed_comparison_with_a_missing_share_does_not_hold_and_does_not_crash(
     trials = [entry("patient-1", True, patient_share=None), entry("patient-1", True, controller="fixed")]
     verdict = task_claims(trials, [])["adaptive_leaves_patient_larger_share_than_fixed"]
     assert verdict["holds"] is False
+
+
+def pair(share_a, share_f, inside_a=0.01, inside_f=0.1, var_a=1.0, var_f=1.0, done_a=True, done_f=True):
+    a = {"person": "patient-1", "assist": True, "controller": "adaptive", "completed": done_a,
+         "patient_share": share_a, "mean_assist_n": 1.0, "mean_assist_inside_band_n": inside_a,
+         "assist_variation_n_per_s": var_a, "max_assist_step_n": 0.01}
+    f = {**a, "controller": "fixed", "completed": done_f, "patient_share": share_f,
+         "mean_assist_inside_band_n": inside_f, "assist_variation_n_per_s": var_f}
+    return fixed_gain_comparison(["patient-1"], {"patient-1": a}, {"patient-1": f})
+
+
+def test_adaptive_must_leave_the_patient_at_least_the_margin_more_at_equal_completion():
+    share = "adaptive_leaves_patient_larger_share_than_fixed"
+    assert pair(0.61, 0.55)[share]["holds"]
+    assert pair(0.61, 0.55)[share]["by_patient"]["patient-1"]["gain"] == pytest.approx(0.06)
+    assert not pair(0.59, 0.55)[share]["holds"]  # more, but not by the margin
+    assert not pair(0.90, 0.55, done_f=False)[share]["holds"]  # not at equal completion
+    assert not pair(0.90, 0.55, done_a=False)[share]["holds"]
+    assert not pair(None, 0.55)[share]["holds"]
+
+
+def test_adaptive_must_give_at_most_half_the_fixed_help_inside_the_band():
+    inside = "adaptive_assists_less_inside_band_than_fixed"
+    assert pair(0.7, 0.5, inside_a=0.05, inside_f=0.1)[inside]["holds"]
+    assert not pair(0.7, 0.5, inside_a=0.06, inside_f=0.1)[inside]["holds"]
+    assert not pair(0.7, 0.5, inside_a=None, inside_f=0.1)[inside]["holds"]  # never inside: no evidence
+    assert not pair(0.7, 0.5, inside_a=0.0, inside_f=0.0)[inside]["holds"]  # nothing to halve
+
+
+def test_adaptive_must_be_no_rougher_than_fixed():
+    rough = "adaptive_no_rougher_than_fixed"
+    assert pair(0.7, 0.5, var_a=1.5, var_f=1.0)[rough]["holds"]
+    assert not pair(0.7, 0.5, var_a=1.6, var_f=1.0)[rough]["holds"]
+    assert pair(0.7, 0.5)[rough]["by_patient"]["patient-1"]["adaptive_max_assist_step_n"] == 0.01
+
+
+def test_no_comparison_without_a_fixed_gain_trial():
+    assert fixed_gain_comparison(["patient-1"], {"patient-1": {}}, {"patient-1": None}) == {}
+
+
+def test_healthy_control_must_get_under_a_tenth_of_the_patients_help():
+    def claims(healthy_assist):
+        trials = [entry("patient-1", True, mean_assist_n=1.0), entry("patient-2", True, mean_assist_n=1.0),
+                  entry("healthy", True, mean_assist_n=healthy_assist)]
+        return task_claims(trials, [])["healthy_receives_little_assistance"]
+    assert claims(0.09)["holds"] and claims(0.09)["ratio"] == pytest.approx(0.09)
+    assert not claims(0.11)["holds"]
