@@ -55,10 +55,16 @@ _ASSIST = [COLUMNS.index(f"assist_force_n_{a}") for a in "xyz"]
 
 # -- helpers ---------------------------------------------------------------------------------
 def start_direct_trial(clinic, duration_s: float) -> int:
-    """An assisted patient trial started on the gateway as the api does (no REST session)."""
+    """An assisted patient trial started on the gateway as the api does (no REST session).
+
+    With the fixed-gain law: these tests are about the path to the hand (is the assist there,
+    does it go when it must), and the fixed law assists an impaired patient steadily from the
+    start, whereas the default assist-as-needed law leaves a patient alone while inside the
+    therapist's band (docs/METHOD.md) — a test of the link must not hang on that."""
     reply = clinic.control("start_trial", {
         "task": "door", "person": "patient-1", "phase": "reproduction", "assist": True, "seed": 5,
-        "duration_s": duration_s, "end_on_success": False, "session_id": "s-netns"})  # fmt: skip
+        "controller": "fixed", "duration_s": duration_s, "end_on_success": False,
+        "session_id": "s-netns"})  # fmt: skip
     return int(reply["trial_id"])
 
 
