@@ -37,7 +37,7 @@ import pytest
 from rehab.processes import ProcessGroup, free_port, port_open, wait_until
 
 __all__ = ["ROOT", "DEVICES", "free_port", "port_open", "wait_for", "door_package", "ServiceProcess",
-           "Router", "open_as"]
+           "Router", "open_as", "matched_publisher"]
 
 ROOT = Path(__file__).resolve().parents[2]
 #: Every device id an integration test runs a gateway or an assist for: the session's CA issues
@@ -120,6 +120,20 @@ def open_as(credentials, identity: str, endpoint: str, timeout_s: float = 15.0):
         session.close()
         raise
     return session
+
+
+def matched_publisher(session, key: str, timeout_s: float = 15.0):
+    """A publisher on ``key`` once it knows of a matching subscriber. zenoh filters on the
+    writer's side: a session opened a moment ago may not have learnt the subscribers yet and
+    would drop its first puts (a test that counts what arrived must not race that)."""
+    pub = session.declare_publisher(key)
+    try:
+        wait_until(lambda: pub.matching_status.matching, timeout_s, f"a subscriber of {key} to be known",
+                   poll_s=0.02)  # fmt: skip
+    except TimeoutError:
+        pub.undeclare()
+        raise
+    return pub
 
 
 class Router:

@@ -27,7 +27,8 @@ import pytest
 from gateway.loop import DeadlineSchedule
 from gateway.safety import SafetyLimits
 from rehab.processes import ProcessGroup
-from tests.integration.conftest import ROOT, Router, ServiceProcess, door_package, open_as, wait_for
+from tests.integration.conftest import (ROOT, Router, ServiceProcess, door_package, matched_publisher, open_as,
+                                       wait_for)
 from wire import (
     CommandFlags, DecodeCounters, DeviceStatus, ForceCommand, Keys, ModelAnnouncement, ModelBlob,
     ServiceStatus, StateBatch, StateFlags, encode,
@@ -391,11 +392,12 @@ def test_garbage_on_every_assist_key_is_counted_and_harmless(topo):
     # Each from the identity the router lets put there (anyone else's is dropped by the ACL:
     # test_secure_bus.py): garbage from a buggy gateway or learner.
     as_gateway, as_learner = topo.as_(f"gateway-{DEVICE}"), topo.as_("learner")
+    pubs = [matched_publisher(as_gateway, KEYS.state), matched_publisher(as_gateway, KEYS.session),
+            matched_publisher(as_learner, KEYS.model_current("door")),
+            matched_publisher(as_learner, "rehab/models/nonesuch/current")]
     for payload in junk:
-        for key in (KEYS.state, KEYS.session):
-            as_gateway.put(key, payload)
-        for key in (KEYS.model_current("door"), "rehab/models/nonesuch/current"):
-            as_learner.put(key, payload)
+        for pub in pubs:
+            pub.put(payload)
         if payload:  # an empty payload is a valid performance query (it takes none)
             list(session.get(perf_key, payload=payload, timeout=2.0))
     list(session.get(f"{perf_key}?trial_id=abc", timeout=2.0))

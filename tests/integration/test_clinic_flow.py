@@ -273,16 +273,22 @@ def test_telemetry_protective_stop_and_rearm(system):
     wait_until(lambda: s.get(f"/devices/{DEVICE}")["state"] == "idle", 5, "the device idle")
 
 
+def running_demonstration(s: System, duration_s: float, seed: int) -> tuple[str, dict]:
+    """A new door session's demonstration, once the device runs it: (session id, REST trial)."""
+    session = s.post("/sessions", {"task": "door", "patient_id": "P-001", "therapist_id": "T-001",
+                                   "device_id": DEVICE, "parameters": {"duration_s": duration_s}})
+    sid = session["session_id"]
+    trial = s.post(f"/sessions/{sid}/demonstrations", {"seed": seed})
+    wait_until(lambda: s.get(f"/devices/{DEVICE}")["current_trial_id"] == trial["trial_id"], 10,
+               "the device to run the demonstration", check=s.group.check)
+    return sid, trial
+
+
 def test_gateway_killed_mid_demonstration_ends_trial_device_lost(system):
     """Issue 12: a gateway SIGKILLed during a demonstration and restarted: the REST trial ends
     'device_lost' (the restarted gateway runs no such trial) and the session goes on."""
     s = system
-    session = s.post("/sessions", {"task": "door", "patient_id": "P-001", "therapist_id": "T-001",
-                                   "device_id": DEVICE, "parameters": {"duration_s": 20.0}})
-    sid = session["session_id"]
-    trial = s.post(f"/sessions/{sid}/demonstrations", {"seed": 3})
-    wait_until(lambda: s.get(f"/devices/{DEVICE}")["current_trial_id"] == trial["trial_id"], 10,
-               "the device to run the demonstration", check=s.group.check)
+    sid, trial = running_demonstration(s, duration_s=20.0, seed=3)
     s.group.kill("gateway")
     wait_until(lambda: not s.get(f"/devices/{DEVICE}")["online"], 10, "the device offline",
                check=lambda: s.check(but="gateway"))
@@ -312,12 +318,7 @@ def test_api_killed_mid_trial_restarts_with_no_trial_left_running_and_its_audit_
     left running (ended 'service restarted' and stopped on the device), the audit of the start
     is on disk, and the session accepts and completes a new trial."""
     s = system
-    session = s.post("/sessions", {"task": "door", "patient_id": "P-001", "therapist_id": "T-001",
-                                   "device_id": DEVICE, "parameters": {"duration_s": 8.0}})
-    sid = session["session_id"]
-    trial = s.post(f"/sessions/{sid}/demonstrations", {"seed": 5})
-    wait_until(lambda: s.get(f"/devices/{DEVICE}")["current_trial_id"] == trial["trial_id"], 10,
-               "the device to run the demonstration", check=s.group.check)
+    sid, trial = running_demonstration(s, duration_s=8.0, seed=5)
     s.group.kill("api")
     s.start_api()
     wait_until(lambda: s.client.get("/health").status_code == 200, 60, "the restarted API",

@@ -9,7 +9,7 @@ import msgpack
 import pytest
 
 from gateway.loop import DeadlineSchedule
-from tests.integration.conftest import wait_for
+from tests.integration.conftest import matched_publisher, wait_for
 from wire import (
     DecodeCounters, DeviceStatus, Keys, SessionEvent, StateBatch, StateFlags, decode_states,
     encode_command,
@@ -228,6 +228,7 @@ def test_garbage_on_every_key_is_counted_and_harmless(gateway, zsession, bus_as)
     control queries, the learner's record queries): counted, answered, harmless."""
     proc, listener = gateway
     as_assist, as_learner = bus_as(f"assist-{KEYS.device_id}"), bus_as("learner")
+    command = matched_publisher(as_assist, KEYS.command)  # the gateway's subscriber known first
     junk = [b"", b"\xc1\xc1garbage", b"\x00" * 5000, msgpack.packb([1, "command", 1]),
             msgpack.packb([1, "state", 1, 2, 3, [0.0] * 3, 0, 0]),
             msgpack.packb([1, "command", 1, 2, 3, [float("nan"), 0.0, 0.0], 0, 0]),
@@ -235,7 +236,7 @@ def test_garbage_on_every_key_is_counted_and_harmless(gateway, zsession, bus_as)
             msgpack.packb([1, "command", 1, 2, 3, ["x", True, 0.0], 0, 0]),
             msgpack.packb({"v": 1, "k": "control_request"})]  # fmt: skip
     for payload in junk:
-        as_assist.put(KEYS.command, payload)
+        command.put(payload)
         list(zsession.get(KEYS.control, payload=payload, timeout=2.0))
         for key in (KEYS.trial(1), KEYS.trial(999)):
             list(as_learner.get(key, payload=payload, timeout=2.0))
