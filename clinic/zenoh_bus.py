@@ -517,14 +517,10 @@ class ZenohBus:
                 return busmod.RecordingResult(trial_id, False, "the learner went offline before it "
                                               "stored the recording (restart it and repeat the trial)")
             answer = self._learner("trials", {"session_id": trial.session_id})
-            for summary in answer.get("trials", []):
-                if summary.get("trial_uid") == uid or (uid is None and summary.get("device_id") == trial.device_id
-                                                       and summary.get("trial_id") == trial.device_trial_id):
-                    recording_id = str(summary["trial_uid"])
-                    with self._lock:
-                        self._trial_of_uid[recording_id] = trial_id
-                    return busmod.RecordingResult(trial_id, True, "", int(summary.get("n_samples", 0)),
-                                                  recording_id=recording_id)
+            found = self._recording_in(trial_id, answer.get("trials", []), uid, trial.device_id,
+                                       trial.device_trial_id)
+            if found is not None:
+                return found
             refused = answer.get("refused", {})
             if uid is not None and uid in refused:
                 return busmod.RecordingResult(trial_id, False, str(refused[uid]), recording_id="")
@@ -542,12 +538,22 @@ class ZenohBus:
         with self._lock:
             trial = self._trials.get(trial_id)
             uid = self._uid(trial) if trial else None
-        matches = [s for s in self._learner("trials", {"session_id": session_id}).get("trials", [])
-                   if s.get("trial_uid") == uid or (s.get("device_id") == device_id
-                                                     and s.get("trial_id") == device_trial_id)]
+        return self._recording_in(trial_id, self._learner("trials", {"session_id": session_id}).get("trials", []),
+                                  uid, device_id, device_trial_id)
+
+    def _recording_in(self, trial_id: str, summaries: list, uid: str | None, device_id: str,
+                      device_trial_id: int) -> busmod.RecordingResult | None:
+        """The recording of ``trial_id`` among the learner's ``summaries``: the one named ``uid``
+        if we know its name, else the newest of that device and trial number (a gateway's
+        numbers restart with it, so the name wins when there is one)."""
+        if uid is not None:
+            matches = [s for s in summaries if s.get("trial_uid") == uid]
+        else:
+            matches = [s for s in summaries
+                       if s.get("device_id") == device_id and s.get("trial_id") == device_trial_id]
         if not matches:
             return None
-        best = max(matches, key=lambda s: (s.get("trial_uid") == uid, int(str(s["trial_uid"]).rsplit("-", 1)[-1])))
+        best = max(matches, key=lambda s: int(str(s["trial_uid"]).rsplit("-", 1)[-1]))
         recording_id = str(best["trial_uid"])
         with self._lock:
             self._trial_of_uid[recording_id] = trial_id

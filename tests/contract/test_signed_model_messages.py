@@ -6,6 +6,8 @@ from __future__ import annotations
 import msgpack
 import pytest
 
+from tests.contract.test_messages import _map_of  # one way to rewrite a map payload
+
 from wire import DecodeError, ModelAnnouncement, ModelBlob, decode, encode
 
 SIG = bytes(range(64))
@@ -15,16 +17,6 @@ ANN = ModelAnnouncement(seq=1, stamp_ns=2, task="door", model_id="ab" * 32, vers
 BLOB = ModelBlob(seq=1, stamp_ns=2, task="door", model_id="ab" * 32, version=2,
                  content_type="application/x-rehab-model-package+msgpack", body=b"\x00blob", signature=SIG)
 MESSAGES = [ANN, BLOB]
-
-
-def _map_of(msg, **changes) -> bytes:
-    body = msgpack.unpackb(encode(msg))
-    for key, value in changes.items():
-        if value is KeyError:
-            body.pop(key)
-        else:
-            body[key] = value
-    return msgpack.packb(body, use_bin_type=True)
 
 
 @pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: type(m).__name__)
