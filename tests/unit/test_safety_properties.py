@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from gateway.safety import ZERO_WITHIN_S, Safety, SafetyLimits
@@ -41,6 +41,15 @@ events = st.one_of(
     st.tuples(st.just("rearm")),
     st.tuples(st.just("assist"), st.booleans()),
     st.tuples(st.just("vel"), vec),
+    # an assist that keeps answering for tens of ms: the only way a script reaches full gain
+    # (the re-engage ramp takes 50 ms, a command lives 8 ms), so claim 1 is tried at its edge
+    st.tuples(st.just("drive"), st.tuples(st.floats(-40, 40), st.floats(-40, 40), st.floats(-40, 40)),
+              st.integers(20, 90)),
+    # the loop stalls (the clock moves, no cycle runs): the next command is first seen by the
+    # cycle after the stall, so "wait, cmd, tick 0" is a fresh command after a long dt
+    st.tuples(st.just("wait"), st.sampled_from([0.01, 0.05, 0.2])),
+    # the assist falls silent for a while: the watchdog trips, the rate-limited force is kept
+    st.tuples(st.just("quiet"), st.integers(5, 40)),
 )
 
 
@@ -55,8 +64,20 @@ def _shrunk_distance(new, old) -> float:
     return _norm([a - s * b for a, b in zip(new, old)])
 
 
+ZERO = (0.0, 0.0, 0.0)
+
+
+# The sequences each guard exists for, always tried (the random search finds them only some of
+# the time): a full-gain diagonal; a fresh command after a stall, from a held force and from a
+# tripped one (the rate limit and the re-engage ramp on a capped dt); an e-stop mid-assist.
 @settings(max_examples=300, deadline=None)
 @given(task=st.tuples(small, small, small), script=st.lists(events, min_size=1, max_size=120))
+@example(task=ZERO, script=[("drive", (15.0, 15.0, 15.0), 80)])
+@example(task=ZERO, script=[("drive", (1.0, 0.0, 0.0), 60), ("wait", 0.01),
+                            ("cmd", (15.0, 0.0, 0.0), 0, 0.008), ("tick", 0.0)])
+@example(task=ZERO, script=[("drive", (12.0, 0.0, 0.0), 80), ("quiet", 30), ("wait", 0.01),
+                            ("cmd", (12.0, 0.0, 0.0), 0, 0.008), ("tick", 0.0)])
+@example(task=ZERO, script=[("drive", (12.0, 0.0, 0.0), 80), ("estop",), ("tick", 0.001)])
 def test_safety_claims_hold_over_arbitrary_sequences(task, script):
     safety = Safety(LIMITS)
     now, seq, assist_on = 0.0, 0, True
@@ -65,7 +86,15 @@ def test_safety_claims_hold_over_arbitrary_sequences(task, script):
     prev = [0.0, 0.0, 0.0]
     grow_max = LIMITS.max_rate_n_per_s * LIMITS.max_dt_s \
         + LIMITS.max_assist_n * LIMITS.max_dt_s / LIMITS.reengage_time_s  # fmt: skip
+    steps = []  # (kind, args) with every "drive" unrolled into command + tick pairs
     for event in script:
+        if event[0] == "drive":
+            steps += [("cmd", event[1], 0, 0.008), ("tick", 0.001)] * event[2]
+        elif event[0] == "quiet":
+            steps += [("tick", 0.001)] * event[1]
+        else:
+            steps.append(event)
+    for event in steps:
         kind = event[0]
         if kind == "cmd":
             _, force, lag, hold = event
@@ -83,6 +112,9 @@ def test_safety_claims_hold_over_arbitrary_sequences(task, script):
             continue
         if kind == "vel":
             velocity = event[1]
+            continue
+        if kind == "wait":
+            now += event[1]
             continue
         now += event[1]
         seq += 1
@@ -136,6 +168,26 @@ def test_a_stall_does_not_scale_the_rate_limit():
     safety.set_command((15.0, 0.0, 0.0), 1, 0.008, 0.100)
     out = safety.step(0.100, 2, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)
     assert 0.0 < out.assist_force_n[0] <= LIMITS.max_rate_n_per_s * LIMITS.max_dt_s + EPS
+
+
+def test_the_re_engage_ramp_after_a_stall_grows_by_one_capped_period():
+    """A 10 ms stall (short enough that the command answering the state before it is still
+    fresh) must not let the re-engage ramp take 10 ms worth of gain in one cycle."""
+    safety = Safety(SafetyLimits(max_rate_n_per_s=1e6))
+    now, seq = 0.0, 0
+    for _ in range(80):  # full gain
+        safety.set_command((12.0, 0.0, 0.0), seq, 0.008, now)
+        now, seq = now + 0.001, seq + 1
+        safety.step(now, seq, ZERO, ZERO, True)
+    for _ in range(30):  # the assist falls silent: tripped, ramped to zero
+        now, seq = now + 0.001, seq + 1
+        out = safety.step(now, seq, ZERO, ZERO, True)
+    assert out.assist_force_n == [0.0, 0.0, 0.0]
+    now += 0.010  # the loop stalls; the next command is first seen after it
+    safety.set_command((12.0, 0.0, 0.0), seq, 0.008, now)
+    out = safety.step(now, seq + 1, ZERO, ZERO, True)
+    step_max = 12.0 * LIMITS.max_dt_s / LIMITS.reengage_time_s
+    assert 0.0 < out.assist_force_n[0] <= step_max + EPS
 
 
 def test_a_diagonal_command_is_limited_on_its_norm():
