@@ -288,6 +288,12 @@ class Hosts:
     def netns(self, role: str) -> str:
         return self.plan.host(role).netns
 
+    def set_link(self, role: str, up: bool) -> None:
+        """Take host ``role``'s interface down (the host is off the network: its connections
+        stall, new ones fail) or bring it up again (the kernel restores its subnet's route)."""
+        h = self.plan.host(role)
+        _ip(["ip", "-n", h.netns, "link", "set", h.interface, "up" if up else "down"])
+
     def launcher(self, role: str) -> list[str]:
         """The command prefix that runs a program on host ``role``."""
         return ["ip", "netns", "exec", self.plan.host(role).netns]

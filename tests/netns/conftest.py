@@ -1,5 +1,7 @@
 """Fixtures of the three-host tests (issue 12): the hosts as network namespaces, and the system
-started on them once per module (tests/netns/system.py).
+started on them once for the whole package (tests/netns/system.py): starting it costs ~20 s,
+and the crash tests (test_service_crashes.py, last in order) restart what they kill, so every
+module can share one system.
 
 * ``hosts`` — :class:`rehab.netns.Hosts` (device-pc, edge-box, server on one bridge); SKIPPED,
   saying why, where namespaces cannot be made (not root, no ``ip``, no permission). Removed at
@@ -17,7 +19,7 @@ from rehab.impairment import Impairment
 from rehab.netns import Hosts, unavailable_reason
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="package")
 def hosts():
     reason = unavailable_reason()
     if reason is not None:
@@ -26,7 +28,7 @@ def hosts():
         yield made
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="package")
 def clinic(hosts, tmp_path_factory):
     from tests.netns.system import ThreeHostClinic
 

@@ -17,8 +17,9 @@ edge↔device link of issue 12: states go up and commands come down over it — 
 :class:`rehab.link_proxy.LinkProxy` (``device_link``), which delays, partitions and heals it and
 counts what it did. The test process (in the machine's own namespace) reaches the router and
 the REST api through two unimpaired forwarders on its loopback (``bus_window``,
-``api_window``); nothing is reachable from outside the namespaces. The services take flags
-(not yet their ``deploy/`` files). Starting takes ~15–25 s on 2 cores.
+``api_window``); nothing is reachable from outside the namespaces. Each service starts from its
+``deploy/`` file (:meth:`ThreeHostClinic.run`); ``start_<service>`` starts one again after a
+test killed it. Starting takes ~15–25 s on 2 cores.
 """
 
 from __future__ import annotations
@@ -148,20 +149,14 @@ class ThreeHostClinic:
         for proxy in (self.device_link, self.bus_window, self.api_window):
             proxy.start()
         self._seed_learner()
-        self.run("edge-box", "router", "router", "--listen", self.router_endpoint, "--listen",
-                 self.local_endpoint, *self.credentials.router_args())  # fmt: skip
-        wait_until(lambda: port_open_in(self.hosts.netns("edge-box"), self.edge, ROUTER_PORT),
-                   30, "the router to listen on the edge box", check=self.group.check)  # fmt: skip
-        ep = self.router_endpoint
-        self.run("server", "learner", "learner", "--data", str(self.data), "--connect", ep)
+        self.start_router()
+        self.start_learner()
         token = subprocess.run([sys.executable, "-m", "rehab.cli", "api", "create-admin-token",
                                 "--db", str(self.db)], capture_output=True, text=True, check=True,
                                timeout=60, cwd=ROOT).stdout.strip().splitlines()[0]  # fmt: skip
-        self.run("server", "api", "api", "--host", "127.0.0.1", "--port", str(API_PORT),
-                 "--db", str(self.db), "--connect", ep)  # fmt: skip
+        self.start_api()
         self.start_assist()
-        self.run("device-pc", "gateway", "gateway", "--device", "sim", "--device-id", DEVICE,
-                 "--task", "door", "--connect", self.local_endpoint)  # fmt: skip
+        self.start_gateway()
         self.watch = Watch(self.bus("api"))
         self.http = httpx.Client(base_url=f"http://127.0.0.1:{self.api_window.port}", timeout=15.0,
                                  headers={"Authorization": f"Bearer {token}"})  # fmt: skip
@@ -193,9 +188,48 @@ class ThreeHostClinic:
         return self.group.start(name, job_args[0], "--config", str(shipped), *job_args[1:],
                                 launcher=self.hosts.launcher(role))
 
+    # Each service's start, as its host's unit would start it (a test restarts one after a kill).
+    def start_router(self):
+        proc = self.run("edge-box", "router", "router", "--listen", self.router_endpoint,
+                        "--listen", self.local_endpoint, *self.credentials.router_args())  # fmt: skip
+        self.wait_router_listening()
+        return proc
+
+    def router_listening(self) -> bool:
+        return port_open_in(self.hosts.netns("edge-box"), self.edge, ROUTER_PORT)
+
+    def wait_router_listening(self, timeout_s: float = 30.0) -> float:
+        """Wait until the router accepts connections on the edge box's address; when it did.
+        Only the router's own exit fails the wait (a test may have killed others on purpose)."""
+        router = self.group.services["router"]
+
+        def router_running() -> None:
+            if not router.alive:
+                raise ServiceDied(router.describe_exit())
+
+        wait_until(self.router_listening, timeout_s, "the router to listen on the edge box",
+                   poll_s=0.01, check=router_running)  # fmt: skip
+        return time.monotonic()
+
+    def start_learner(self):
+        return self.run("server", "learner", "learner", "--data", str(self.data), "--connect",
+                        self.router_endpoint)  # fmt: skip
+
+    def start_api(self):
+        return self.run("server", "api", "api", "--host", "127.0.0.1", "--port", str(API_PORT),
+                        "--db", str(self.db), "--connect", self.router_endpoint)  # fmt: skip
+
     def start_assist(self):
         return self.run("edge-box", "assist", "assist", "--device-id", DEVICE, "--connect",
                         self.local_endpoint)  # fmt: skip
+
+    def start_gateway(self):
+        return self.run("device-pc", "gateway", "gateway", "--device", "sim", "--device-id", DEVICE,
+                        "--task", "door", "--connect", self.local_endpoint)  # fmt: skip
+
+    def restart(self, name: str):
+        """Start service ``name`` again (after a kill), as its unit's restart policy would."""
+        return getattr(self, f"start_{name}")()
 
     def wait_assist_model(self, timeout_s: float = 60.0) -> None:
         since = time.time_ns()

@@ -247,6 +247,50 @@ def test_a_partition_shorter_than_the_lease_is_a_blip(clinic, rest_session):
     assert_safe(rows)
 
 
+def test_liveliness_lost_and_healed_before_the_trial_ends_is_a_blip(clinic, rest_session):
+    """Partition past the 1 s lease, healed while the device's trial still runs: the device goes
+    offline (its session is closed), the gateway runs the trial on, reconnects by itself at the
+    heal and goes on publishing the same trial. The REST service judges the loss a BLIP (same
+    gateway process — its uptime continues — still running this trial) and keeps the trial,
+    which then ends normally: 'finished', nothing left running, the device idle."""
+    sid = rest_session
+    trial = clinic.post(f"/sessions/{sid}/reproductions", {"person": "patient-1", "assist": True,
+                                                           "controller": "fixed", "seed": 7})  # fmt: skip
+    number = trial["device_trial_id"]
+    seen = wait_assisted(clinic, number, min_assist_n=1.0, timeout_s=3.0)
+    t_partition = clinic.device_link.partition()
+    wait_until(lambda: not clinic.get(f"/devices/{DEVICE}")["online"], 10, "the device offline",
+               poll_s=0.05)  # fmt: skip
+    offline_s = time.monotonic() - t_partition
+    t_heal = clinic.device_link.heal()
+    device = wait_until(lambda: (d := clinic.get(f"/devices/{DEVICE}"))["online"] and d, 10,
+                        "the device back online", poll_s=0.05)  # fmt: skip
+    online_s = time.monotonic() - t_heal
+    during = clinic.get(f"/trials/{trial['trial_id']}")
+    rest = rest_trial_ended(clinic, trial["trial_id"], 30)
+    rows, metrics = rows_of(clinic, number)
+    t = rows[:, COLUMNS.index("device_time_s")]
+    w = withdrawal(rows, after_s=seen[1])
+    back = np.nonzero(rows[:, _ASSIST].any(axis=1) & (t > (w.zero_s if w else np.inf)))[0]
+    idle = wait_until(lambda: (d := clinic.get(f"/devices/{DEVICE}"))["state"] == "idle" and d, 10,
+                      "the device idle", poll_s=0.1)  # fmt: skip
+    running = [x for x in clinic.get(f"/sessions/{sid}/trials") if x["status"] == "running"]
+    print(f"\nliveliness lost and healed mid-trial: partition {t_heal - t_partition:.2f} s, device "
+          f"offline after {offline_s:.2f} s, online {online_s:.2f} s after the heal (current "
+          f"trial {device['current_trial_id']}); REST trial while back: "
+          f"{during['status']}; at its end {rest['status']}/{rest['reason']} (device "
+          f"{metrics['end_reason']!r} at {rows[-1, COLUMNS.index('trial_time_s')]:.2f} s); "
+          f"assist zero {w.total_ms if w else float('nan'):.1f} ms after the last command, back "
+          f"{(t[back[0]] - w.zero_s) if w and back.size else float('nan'):.2f} s later")  # fmt: skip
+    assert offline_s >= 0.0 and during["status"] == "running", during
+    assert rest["status"] == "finished", rest  # kept (BLIP), ended by its own trial_ended
+    assert metrics["end_reason"] in ("timeout", "success")
+    assert w is not None and w.taken_flag and w.total_ms <= ZERO_BOUND_MS
+    assert back.size, "the assist never came back in the same trial after the heal"
+    assert idle["current_trial_id"] is None and not running, (idle, running)
+    assert_safe(rows)
+
+
 @pytest.mark.parametrize("impairment", [
     Impairment(delay_s=0.002),
     Impairment(delay_s=0.005),
