@@ -73,18 +73,23 @@ class Watch:
 
     def __init__(self, session) -> None:
         self._raw: deque[bytes] = deque(maxlen=20_000)  # ~80 s of 250 Hz messages
+        self.received = 0  # state messages ever received (the deque stops growing when full)
         self.events: list[SessionEvent] = []
         self.status: list[DeviceStatus] = []
         self.assist: list[ServiceStatus] = []
         self.counters = DecodeCounters()
         self.lock = threading.Lock()
         self.subs = [
-            session.declare_subscriber(KEYS.state, lambda s: self._raw.append(s.payload.to_bytes())),
+            session.declare_subscriber(KEYS.state, self._on_state),
             session.declare_subscriber(KEYS.session, lambda s: self._keep(s, SessionEvent, self.events)),
             session.declare_subscriber(KEYS.status, lambda s: self._keep(s, DeviceStatus, self.status)),
             session.declare_subscriber(KEYS.assist_status,
                                        lambda s: self._keep(s, ServiceStatus, self.assist)),
         ]  # fmt: skip
+
+    def _on_state(self, sample) -> None:
+        self._raw.append(sample.payload.to_bytes())
+        self.received += 1
 
     def _keep(self, sample, cls, into: list) -> None:
         msg = self.counters.try_decode(sample.payload.to_bytes(), cls)
@@ -92,7 +97,8 @@ class Watch:
             into.append(msg)
 
     def n_states(self) -> int:
-        return len(self._raw)
+        """State messages received so far (keeps counting once the kept window is full)."""
+        return self.received
 
     def last_state(self):
         """The newest sample (seq, device_time_s, trial_id, assist_force_n, flags), or None."""

@@ -24,7 +24,7 @@ from learner.registry import ModelRegistry
 from rehab.processes import wait_until
 from tests.netns.system import API_PORT, DEVICE, KEYS, port_open_in
 from wire.flags import StateFlags
-from wire.rpc import call
+from wire.rpc import RemoteError, call
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -206,6 +206,45 @@ def test_sigkill_of_the_learner_mid_trial(clinic, recorded):
     assert audited_start(clinic, sid)["outcome"] == 201
     next_demonstration_completes(clinic, sid, seed=24)
     assert_intact(clinic, before)
+
+
+def test_sigkill_of_the_learner_during_training(clinic, recorded):
+    """The learner SIGKILLed while a real fit runs in it: no half-written model version (nothing
+    new is listed, every listed version loads), earlier versions and recordings intact; after a
+    restart a new training (through REST, on the session's demonstrations) succeeds.
+
+    The killed job fits the stored demonstrations repeated to 30 trials: warm, that fit takes
+    ~2 s here (3 demonstrations take 0.3 s), so the kill — sent once the job reports it is
+    fitting — lands inside the fit, not after it, whatever the host's load."""
+    sid = recorded["session_id"]
+    for seed in (30, 31):  # REST trains on at least 3 demonstrations
+        more = ended(clinic, clinic.post(f"/sessions/{sid}/demonstrations", {"seed": seed})["trial_id"],
+                     30, demonstration=True)  # fmt: skip
+        assert more["recording_accepted"] is True, more
+    before = kept(clinic)
+    demos = [t["trial_uid"] for t in learner(clinic, "trials")["trials"]
+             if t["task"] == "door" and t["phase"] == "demonstration"]  # fmt: skip
+    job = learner(clinic, "train", {"task": "door", "trial_uids": (demos * 30)[:30], "promote": False})
+    fitting = wait_until(lambda: (j := learner(clinic, "job", {"job_id": job["job_id"]}))["state"] == "running"
+                         and j["progress"] >= 0.2 and j, 60, "the job to be fitting", poll_s=0.01)  # fmt: skip
+    clinic.group.kill("learner")
+    print(f"\nlearner SIGKILLed during training: the job said {fitting['message']!r} "
+          f"({fitting['progress']:.0%})")
+    assert fitting["state"] == "running" and fitting["progress"] < 0.9, fitting  # not yet fitted
+    after = assert_intact(clinic, before)
+    assert after.versions == before.versions, "the killed fit left a version"
+    clinic.restart("learner")
+    wait_until(lambda: learner_alive(clinic), 60, "the restarted learner", poll_s=0.1,
+               check=clinic.group.check)  # fmt: skip
+    with pytest.raises(RemoteError, match="no job"):  # the job died with its process: none claims otherwise
+        learner(clinic, "job", {"job_id": job["job_id"]})
+    rest_job = clinic.post(f"/sessions/{sid}/train", {"promote": False}, expect=202)
+    done = wait_until(lambda: (j := clinic.get(f"/jobs/{rest_job['job_id']}"))["state"] in ("succeeded", "failed")
+                      and j, 90, "the new training to end", poll_s=0.25, check=clinic.group.check)  # fmt: skip
+    print(f"  new training after the restart: {done['state']}, version {str(done['model_version'])[:12]}")
+    assert done["state"] == "succeeded", done
+    now = assert_intact(clinic, before)
+    assert set(now.versions) - set(before.versions) == {done["model_version"]}
 
 
 def test_sigkill_of_the_api_mid_trial(clinic, recorded):
