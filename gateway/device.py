@@ -1,39 +1,47 @@
 """The device seam: a ``HapticDevice`` protocol with the MuJoCo stand-in and the UDP bridge behind it.
 
-Each 1 ms cycle the gateway does ``reading = device.read()``, ``device.apply_force(total)``,
-``device.step()``; on a fault and at shutdown ``device.zero_force()``. ``step`` advances the simulator by 1 ms; on a real device it sends the frame
-(the device's own clock advances by itself).
+The gateway drives every device through the same lifecycle (ros2_control's idea: the core never
+asks a device what it can do). ``prepare(task, params)`` when a trial starts (and, with
+``params=None``, after a fault); then each 1 ms cycle ``reading = device.read()``,
+``device.apply_force(total)``, ``device.step()``; on a fault and at shutdown
+``device.zero_force()``. ``step`` advances the simulator by 1 ms; on a real device it sends the
+frame (the device's own clock advances by itself).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, NamedTuple, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
 from gateway.errors import DeviceFault
 
 
-@dataclass(frozen=True, slots=True)
-class DeviceReading:
-    """One device sample; vectors are (3,) float arrays (x, y, z), SI units.
+class DeviceReading(NamedTuple):
+    """One device sample; vectors are (3,) sequences of floats (x, y, z), SI units: lists from
+    the MuJoCo stand-in, arrays from the UDP bridge (the loop reads either).
 
     ``force_n`` is the force the hand applies to the robot; ``applied_force_n`` the robot force
-    actually applied (after the device's own clipping).
+    actually applied (after the device's own clipping). A NamedTuple: read-only, and four times
+    cheaper to build than a frozen dataclass, once per cycle.
     """
 
     time_s: float
-    position_m: np.ndarray
-    velocity_m_s: np.ndarray
-    acceleration_m_s2: np.ndarray
-    force_n: np.ndarray
-    applied_force_n: np.ndarray
+    position_m: Sequence[float]
+    velocity_m_s: Sequence[float]
+    acceleration_m_s2: Sequence[float]
+    force_n: Sequence[float]
+    applied_force_n: Sequence[float]
 
 
 @runtime_checkable
 class HapticDevice(Protocol):
-    """What the gateway needs from a device (``simulator.device.SimulatedHD2`` fits it)."""
+    """What the gateway needs from a device (``SimDevice`` and ``gateway.udp_bridge.UdpDevice``)."""
+
+    def prepare(self, task: Any, params: Any) -> None:
+        """Ready the device for a trial of ``task`` with ``params`` (a ``gateway.trials.TrialParams``;
+        None: no trial, nobody holding). The stand-in puts its handle at the task's start with
+        the simulated person holding it, and its clock restarts; a real device has nothing to do."""
 
     def read(self) -> Any:
         """The current sample (a DeviceReading or anything with the same attributes)."""
@@ -50,51 +58,46 @@ class HapticDevice(Protocol):
 
 
 class SimDevice:
-    """The MuJoCo stand-in (``simulator.device.SimulatedHD2``) with tasks and people by name.
+    """The MuJoCo stand-in (``simulator.device.SimulatedHD2``) with simulated people by name.
 
-    ``reset(task, person, impairment, fatigue, seed)`` starts a trial; physics divergence is
-    turned into :class:`DeviceFault` so the loop can zero the force and recover.
+    Physics divergence is turned into :class:`DeviceFault` so the loop can zero the force and
+    recover.
     """
 
     def __init__(self, task: str = "door") -> None:
         from simulator.device import SimulatedHD2
         from simulator.errors import PhysicsError
+        from simulator.tasks import make_task
 
         self._physics_error = PhysicsError
         self.device = SimulatedHD2()
-        self.task = None
-        self.reset(task, None)
+        self._physics = self.device.physics
+        self.prepare(make_task(task), None)
 
     @property
     def max_force_n(self) -> np.ndarray:
         """(3,) motor limit per axis, N."""
         return self.device.max_force_n
 
-    def reset(self, task: str, person: str | None, impairment: float | None = None,
-              fatigue_rate_per_s: float = 0.0, seed: int | None = None) -> None:  # fmt: skip
-        """Put the handle at the task's start with ``person`` holding it (None: nobody)."""
+    def prepare(self, task, params) -> None:
+        """Put the handle at ``task``'s start with ``params.person`` holding it (None: nobody)."""
         from simulator.people import make_person
-        from simulator.tasks import make_task
 
-        task_obj = make_task(task)
         who = None
-        if person:
-            who = make_person(person, task_obj, impairment, fatigue_rate_per_s, seed)
-        self.device.reset(task_obj, who, seed)
-        self.task = task_obj
+        if params is not None and params.person:
+            who = make_person(params.person, task, params.impairment, params.fatigue_rate_per_s,
+                              params.seed)  # fmt: skip
+        self.device.reset(task, who, None if params is None else params.seed)
 
-    def render(self, position_m, velocity_m_s, time_s: float) -> np.ndarray:
-        """(3,) task impedance force, N."""
-        return self.task.render(position_m, velocity_m_s, time_s)
-
-    def read(self):
-        return self.device.read()
+    def read(self) -> DeviceReading:
+        t, v = self.device.sample()
+        return DeviceReading(t, v[0:3], v[3:6], v[6:9], v[9:12], v[12:15])
 
     def apply_force(self, force_n) -> None:
-        self.device.apply_force(force_n)
+        self._physics.set_motor_force(force_n)
 
     def zero_force(self) -> None:
-        self.device.apply_force((0.0, 0.0, 0.0))
+        self._physics.set_motor_force((0.0, 0.0, 0.0))
 
     def step(self) -> None:
         try:

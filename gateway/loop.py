@@ -25,6 +25,9 @@ from wire.flags import StateFlags
 from wire.messages import FaultEvent, ForceCommand, SessionEvent
 from wire.state_batch import MAX_ROWS, ROW, encode_batch
 
+_ROW_SIZE = ROW.size
+_pack_row = ROW.pack_into
+
 _TRIAL = int(StateFlags.TRIAL_ACTIVE)
 _ASSIST = int(StateFlags.ASSIST_ENABLED)
 _LATE = int(StateFlags.LATE_CYCLE)
@@ -169,6 +172,11 @@ class CommandSlot:
     def take(self, now_s: float) -> ForceCommand | None:
         """The newest command not yet taken at gateway time ``now_s``, or None (loop thread);
         a waiting candidate's sender takes over once the active one is silent long enough."""
+        # Most cycles have nothing new: peek without the lock. Under the GIL each attribute
+        # read is atomic, and offer() bumps ``generation`` only after storing the command, so
+        # a command missed here is taken by the next cycle's peek, never half-seen.
+        if self.generation == self.taken and self.candidate is None:
+            return None
         with self._lock:
             if self.generation != self.taken:
                 self.taken = self.generation
@@ -196,7 +204,9 @@ class GatewayCore:
     SessionEvents and FaultEvents (the service publishes them from another thread);
     ``wall_ns()`` stamps messages; ``clock()`` is the gateway's own monotonic clock (s), the
     one every safety time is measured on. ``device`` follows ``gateway.device.HapticDevice``;
-    ``task`` is a ``simulator.tasks.Task`` (``render``, ``evaluate``, ``time_limit_s``) or None.
+    ``task`` is a ``simulator.tasks.Task`` (``render``, ``evaluate``, ``completion``,
+    ``time_limit_s``) or None; the core holds it alone (``make_task(name)`` makes each trial's)
+    and hands it to ``device.prepare``.
     A device whose clock does not advance for ``device_stall_s`` of our clock is a fault (a
     backstop: a device that checks itself, like the UDP bridge at 20 ms, names the cause first).
     Every cycle's sample is packed into the outgoing :class:`wire.StateBatch`, published every
@@ -225,6 +235,7 @@ class GatewayCore:
         self.seq = 0
         self.publish_every = publish_every
         self._batch = bytearray(ROW.size * publish_every)
+        self._batch_view = memoryview(self._batch)
         self._batch_n = 0
         self._batch_trial = 0
         self.messages_published = 0
@@ -236,6 +247,7 @@ class GatewayCore:
         self._fault_seq = 0
         self._event_seq = 0
         self._time_offset_s = 0.0  # device time restarts at each sim reset; ours never goes back
+        self._prepared = False  # device.prepare ran: its clock may have restarted
         self._last_time_s = 0.0
         self._last_device_t: float | None = None  # the device's own time at its last advance
         self._device_advanced_s = 0.0  # our clock when the device's time last advanced
@@ -243,6 +255,9 @@ class GatewayCore:
         self._prev_flags = 0
         self._last_report: dict[str, float] = {}
         self._zero = [0.0, 0.0, 0.0]
+        self._trial_flags = 0  # TRIAL_ACTIVE, ASSIST_ENABLED, REPRODUCTION of the running trial
+        self._completion = None  # the running trial's task.completion() (end on success)
+        self._checked_rows = 0  # rows of the running trial it has seen
 
     # -- requests from other threads (applied at the start of a cycle) ---------------------
     def submit(self, op: str, params: dict) -> "queue.SimpleQueue":
@@ -307,19 +322,17 @@ class GatewayCore:
         if self._faulted:
             raise TrialError("device fault; wait until the device answers again")
         task = self.make_task(params.task) if self.make_task else self.task
-        reset = getattr(self.device, "reset", None)
-        if reset is not None:
-            reset(params.task, params.person, params.impairment, params.fatigue_rate_per_s,
-                  params.seed)  # fmt: skip
-            task = getattr(self.device, "task", task)
-            self._time_offset_s = self._last_time_s + 1.0 / self.rate_hz
-            self._last_device_t = None
+        self._prepare_device(task, params)
         self.task = task
         self.safety.clear_command()
-        limit = getattr(task, "time_limit_s", 0.0) or 60.0
-        duration = params.duration_s or limit
-        log = self.trials.start(params, self.rate_hz, duration, self._time_offset_s, self.wall_ns())
+        duration = params.duration_s or task.time_limit_s or 60.0
+        # the trial's time starts at its first sample, read by this cycle after the prepare
+        log = self.trials.start(params, self.rate_hz, duration, None, self.wall_ns())
         log.metrics["duration_s"] = duration
+        self._trial_flags = (_TRIAL | (_ASSIST if params.assist else 0)
+                             | (_REPRO if params.phase == "reproduction" else 0))  # fmt: skip
+        self._completion = task.completion() if params.end_on_success else None
+        self._checked_rows = 0
         self._event("trial_started", log)
         return {"trial_id": log.trial_id, "duration_s": duration, "task": params.task}
 
@@ -333,13 +346,17 @@ class GatewayCore:
         self._event("trial_ended", log)
         return log
 
+    def _prepare_device(self, task, params) -> None:
+        """``device.prepare``; a clock it restarts is re-based by the next read (``_read``)."""
+        self.device.prepare(task, params)
+        self._prepared = True
+        self._last_device_t = None
+
     def _evaluate(self, log) -> dict:
-        rows = log.view()
-        evaluate = getattr(self.task, "evaluate", None)
-        if evaluate is None or rows.shape[0] < 2:
+        if self.task is None or log.n_rows < 2:
             return {}
         try:
-            m = evaluate(rows[:, 2], rows[:, 3:6], rows[:, 12:15])
+            m = self.task.evaluate(log.trial_time_s(), log.position_m(), log.force_n())
         except (ValueError, IndexError, FloatingPointError) as exc:
             return {"evaluate_error": str(exc)}
         return _plain(asdict(m) if is_dataclass(m) else dict(m))
@@ -385,9 +402,15 @@ class GatewayCore:
         if self._faulted:
             # Recovered (a reset simulator, a rebooted HD2 restarting its clock near 0): our
             # device time continues one period after the last sample, never going back.
-            self._faulted = False
+            self._faulted = self._prepared = False
             self._time_offset_s = self._last_time_s + 1.0 / self.rate_hz - t
             self._fault("device", "device answering again", False, now_s)
+        elif self._prepared:
+            # First sample after a prepare: a clock that restarted (the stand-in's, at 0) is
+            # re-based the same way; one that runs on (an HD2's) keeps its offset.
+            self._prepared = False
+            if self._time_offset_s + t <= self._last_time_s:
+                self._time_offset_s = self._last_time_s + 1.0 / self.rate_hz - t
         dev_s = self._time_offset_s + t
         self._last_time_s = dev_s
         return r, dev_s
@@ -409,10 +432,10 @@ class GatewayCore:
         trial_id, trial_t, flags = 0, 0.0, 0
         assist_on = False
         if log is not None:
+            if log.started_device_s is None:
+                log.started_device_s = dev_s
             trial_id, trial_t = log.trial_id, dev_s - log.started_device_s
-            assist_on = log.params.assist
-            flags = _TRIAL | (_ASSIST if assist_on else 0)
-            flags |= _REPRO if log.params.phase == "reproduction" else 0
+            assist_on, flags = log.params.assist, self._trial_flags
         task_f = self.task.render(pos, vel, trial_t) if self.task is not None else self._zero
         cmd = self.slot.take(now_s)
         if cmd is not None:
@@ -426,14 +449,16 @@ class GatewayCore:
         except DeviceFault as exc:
             self._device_fault(exc, now_s)
             flags |= _FAULT
-        pos_l, vel_l = pos.tolist(), vel.tolist()
-        acc_l, f_l = r.acceleration_m_s2.tolist(), r.force_n.tolist()
-        applied, assist = out.applied_force_n, out.assist_force_n
-        row = (self.seq, dev_s, trial_t, *pos_l, *vel_l, *acc_l, *f_l, *applied, *assist, flags)
         if trial_id != self._batch_trial:
             self._flush()
             self._batch_trial = trial_id
-        ROW.pack_into(self._batch, self._batch_n * ROW.size, *row)
+        # The sample is packed once, in the record's layout (wire.state_batch.COLUMNS), for the
+        # state batch; the trial record copies those bytes.
+        at = self._batch_n * _ROW_SIZE
+        _pack_row(self._batch, at, self.seq, dev_s, trial_t, *pos, *vel, *r.acceleration_m_s2,
+                  *r.force_n, *out.applied_force_n, *out.assist_force_n, flags)  # fmt: skip
+        if log is not None:
+            log.append_packed(self._batch_view[at:at + _ROW_SIZE])
         self._batch_n += 1
         if self._batch_n >= self.publish_every:
             self._flush()
@@ -442,7 +467,6 @@ class GatewayCore:
             self._report_changes(flags, changed, dev_s)
         self._prev_flags = flags
         if log is not None:
-            log.append(row)
             self._check_end(log, trial_t)
 
     def _flush(self) -> None:
@@ -454,7 +478,7 @@ class GatewayCore:
         self.messages_published += 1
         self.states_published += n
         self.publish_state(encode_batch(self.messages_published, self.wall_ns(), self._batch_trial,
-                                        n, bytes(memoryview(self._batch)[: n * ROW.size])))  # fmt: skip
+                                        n, bytes(self._batch_view[: n * _ROW_SIZE])))  # fmt: skip
 
     def _accept(self, cmd: ForceCommand, log, now_s: float) -> int:
         """Hand ``cmd`` to safety if it is meant for this device's running trial; else count
@@ -489,11 +513,13 @@ class GatewayCore:
             self._fault(reason, detail, active, now_s)
 
     def _check_end(self, log, trial_t: float) -> None:
-        if trial_t >= log.metrics.get("duration_s", math.inf):
+        if trial_t >= log.duration_s:
             self._end_trial("timeout")
-        elif (log.params.end_on_success and log.n_rows % self.success_check_every == 0
-              and self._evaluate(log).get("completed")):  # fmt: skip
-            self._end_trial("success")
+        elif self._completion is not None and log.n_rows % self.success_check_every == 0:
+            # only the rows since the last check: the task's tracker carries the rest
+            start, self._checked_rows = self._checked_rows, log.n_rows
+            if self._completion.update(log.trial_time_s(start), log.position_m(start)):
+                self._end_trial("success")
 
     def _device_fault(self, exc: Exception, now_s: float) -> None:
         """Zero force, sent now; one fault event per episode; end the trial; reset a simulator."""
@@ -506,22 +532,16 @@ class GatewayCore:
         self._fault("device", str(exc), True, self._last_time_s)
         self._end_trial("device_fault")
         self._last_device_t = None
-        reset = getattr(self.device, "reset", None)
-        if reset is not None and self.task is not None:
-            try:
-                reset(getattr(self.task, "name", "door"), None)
+        if self.task is not None:
+            try:  # the stand-in starts over at the task's start, nobody holding
+                self.device.prepare(self.task, None)
             except DeviceFault:
                 pass
 
     def zero_force(self) -> None:
         """Command zero force and send it now (faults, shutdown, a dying loop). Never raises."""
-        zero = getattr(self.device, "zero_force", None)
         try:
-            if zero is not None:
-                zero()
-            else:
-                self.device.apply_force(self._zero)
-                self.device.step()
+            self.device.zero_force()
         except Exception:  # noqa: BLE001 - the last resort must not raise: nothing else would run
             pass
 

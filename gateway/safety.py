@@ -228,7 +228,8 @@ class Safety:
         ring = state_seq % _RING
         self._ring_seq[ring] = state_seq
         self._ring_t[ring] = now_s
-        self.latch_requested()
+        if self._estop_request is not None:
+            self.latch_requested()
         if self.estop_latched:
             self._pending = None
             return self._estop_output(velocity_m_s)
@@ -251,10 +252,11 @@ class Safety:
         gain, limited = self._gain, self._limited
         assist = [gain * limited[0], gain * limited[1], gain * limited[2]]
         flags |= self._headroom(task, assist)
-        applied, out_assist = out.applied_force_n, out.assist_force_n
-        for i in range(3):
-            out_assist[i] = assist[i]
-            applied[i] = task[i] + assist[i]
+        ax, ay, az = assist
+        tx, ty, tz = task
+        out.assist_force_n[:] = assist
+        applied = out.applied_force_n
+        applied[0], applied[1], applied[2] = tx + ax, ty + ay, tz + az
         if flags & _CLIPPED:
             self.clip_cycles += 1
         if flags & _RATE:
@@ -285,19 +287,19 @@ class Safety:
         """The task force scaled by the re-arm ramp; None if it is not finite."""
         if not _finite3(task_force_n):
             return None
-        if self._task_scale < 1.0:
-            self._task_scale = min(1.0, self._task_scale + dt / self.limits.rearm_ramp_s)
-        k = self._task_scale
+        if self._task_scale >= 1.0:  # the usual case: k = 1 would change nothing
+            return [float(task_force_n[0]), float(task_force_n[1]), float(task_force_n[2])]
+        self._task_scale = k = min(1.0, self._task_scale + dt / self.limits.rearm_ramp_s)
         return [k * float(task_force_n[0]), k * float(task_force_n[1]), k * float(task_force_n[2])]
 
     def _clip_task(self, task: list[float]) -> int:
         """Clip the task force in place, per axis then on the norm; the flags it raised."""
         lim, flags = self.limits, 0
-        for i in range(3):
-            fmax = lim.max_force_n[i]
-            if task[i] > fmax:
+        for i, fmax in enumerate(lim.max_force_n):
+            f = task[i]
+            if f > fmax:
                 task[i], flags = fmax, _CLIPPED
-            elif task[i] < -fmax:
+            elif f < -fmax:
                 task[i], flags = -fmax, _CLIPPED
         norm = math.hypot(task[0], task[1], task[2])  # hypot: no overflow on huge inputs
         if norm > lim.max_force_norm_n:
@@ -373,15 +375,18 @@ class Safety:
         """Shrink ``assist`` in place so task + assist is inside the per-axis and norm limits
         (the task force, already inside them, keeps its share)."""
         lim, flags = self.limits, 0
-        for i in range(3):
-            fmax, total = lim.max_force_n[i], task[i] + assist[i]
+        for i, fmax in enumerate(lim.max_force_n):
+            total = task[i] + assist[i]
             if total > fmax:
                 assist[i], flags = fmax - task[i], _CLIPPED
             elif total < -fmax:
                 assist[i], flags = -fmax - task[i], _CLIPPED
-        t2 = task[0] ** 2 + task[1] ** 2 + task[2] ** 2
-        ta = task[0] * assist[0] + task[1] * assist[1] + task[2] * assist[2]
-        a2 = assist[0] ** 2 + assist[1] ** 2 + assist[2] ** 2
+        tx, ty, tz = task
+        ax, ay, az = assist
+        # x * x: the correctly rounded square, without a call to pow per term
+        t2 = tx * tx + ty * ty + tz * tz
+        ta = tx * ax + ty * ay + tz * az
+        a2 = ax * ax + ay * ay + az * az
         f2 = lim.max_force_norm_n ** 2
         if a2 > 0.0 and t2 + 2 * ta + a2 > f2:
             # the largest s in [0, 1] with |task + s·assist| = max_force_norm_n (|task| <= it)

@@ -17,10 +17,13 @@ import numpy as np
 from gateway.errors import TrialError
 from wire.keys import validate_id
 from wire.messages import SessionEvent, TrialRecord
-from wire.state_batch import COLUMNS
+from wire.state_batch import COLUMNS, ROW
 from wire.tasks import CONTROLLERS
 
 # The record's columns are the state stream's rows: one layout from the loop to the wire.
+_TRIAL_TIME = COLUMNS.index("trial_time_s")
+_POSITION = slice(COLUMNS.index("position_m_x"), COLUMNS.index("position_m_z") + 1)
+_FORCE = slice(COLUMNS.index("force_n_x"), COLUMNS.index("force_n_z") + 1)
 
 
 @dataclass(frozen=True)
@@ -92,12 +95,16 @@ class TrialParams:
 
 @dataclass
 class TrialLog:
-    """One trial's preallocated full-rate record."""
+    """One trial's preallocated full-rate record.
+
+    ``started_device_s`` is the gateway's device time of the trial's first sample (None until
+    the loop has read it): trial time counts from there on any device, whether its clock
+    restarts with the trial (the stand-in) or runs on (an HD2)."""
 
     trial_id: int
     params: TrialParams
     rate_hz: float
-    started_device_s: float
+    started_device_s: float | None
     started_ns: int
     capacity: int
     rows: np.ndarray = field(repr=False, default=None)  # type: ignore[assignment]
@@ -106,22 +113,42 @@ class TrialLog:
     complete: bool = False
     metrics: dict = field(default_factory=dict)
     end_reason: str = ""
+    duration_s: float = math.inf  # the trial ends (timeout) at this trial time
 
     def __post_init__(self) -> None:
         if self.rows is None:
             self.rows = np.zeros((self.capacity, len(COLUMNS)), dtype="<f8")
+        self._bytes = memoryview(self.rows).cast("B")  # the rows as ROW-packed bytes
 
     def append(self, row) -> None:
         """Write one row (a sequence of len(COLUMNS) numbers)."""
-        if self.n_rows >= self.capacity:
+        self.append_packed(ROW.pack(*row))
+
+    def append_packed(self, row) -> None:
+        """Write one row already packed as :data:`wire.state_batch.ROW` (bytes or a memoryview):
+        the loop packs each sample once, for its state batch, and copies those bytes here."""
+        n = self.n_rows
+        if n >= self.capacity:
             self.dropped_rows += 1
             return
-        self.rows[self.n_rows] = row
-        self.n_rows += 1
+        self._bytes[n * ROW.size:(n + 1) * ROW.size] = row
+        self.n_rows = n + 1
 
     def view(self) -> np.ndarray:
         """The rows written so far, (n_rows, len(COLUMNS)) (a view)."""
         return self.rows[: self.n_rows]
+
+    def trial_time_s(self, start: int = 0) -> np.ndarray:
+        """(n,) trial time of rows ``start`` .. written, s (a view)."""
+        return self.rows[start: self.n_rows, _TRIAL_TIME]
+
+    def position_m(self, start: int = 0) -> np.ndarray:
+        """(n, 3) hand position of rows ``start`` .. written, m (a view)."""
+        return self.rows[start: self.n_rows, _POSITION]
+
+    def force_n(self, start: int = 0) -> np.ndarray:
+        """(n, 3) force of the hand on the robot of rows ``start`` .. written, N (a view)."""
+        return self.rows[start: self.n_rows, _FORCE]
 
     def to_message(self, device_id: str, seq: int, stamp_ns: int) -> TrialRecord:
         """The record as a wire TrialRecord (a copy of the rows so far)."""
@@ -191,10 +218,12 @@ class TrialBook:
         self.current: TrialLog | None = None
 
     def start(self, params: TrialParams, rate_hz: float, max_duration_s: float,
-              device_time_s: float, stamp_ns: int) -> TrialLog:  # fmt: skip
-        """Open a new trial log (the caller checks that none is running)."""
+              device_time_s: float | None, stamp_ns: int) -> TrialLog:  # fmt: skip
+        """Open a new trial log (the caller checks that none is running); it ends at
+        ``max_duration_s`` of trial time."""
         capacity = int(math.ceil(max_duration_s * rate_hz)) + 16
-        log = TrialLog(self.next_id, params, rate_hz, device_time_s, stamp_ns, capacity)
+        log = TrialLog(self.next_id, params, rate_hz, device_time_s, stamp_ns, capacity,
+                       duration_s=max_duration_s)  # fmt: skip
         self.next_id += 1
         self.logs[log.trial_id] = log
         while len(self.logs) > self.keep + 1:

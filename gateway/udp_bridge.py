@@ -253,6 +253,9 @@ class UdpDevice:
         except OSError as exc:
             raise DeviceFault(f"UDP send to {self.peer} failed: {exc}") from exc
 
+    def prepare(self, task, params) -> None:
+        """Nothing to ready: the person at a real HD2 is real, and its clock runs on."""
+
     def zero_force(self) -> None:
         """Command zero force and send it NOW (device fault, shutdown). Never raises."""
         self._force = [0.0, 0.0, 0.0]

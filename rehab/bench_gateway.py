@@ -212,7 +212,10 @@ def _stages(bench: _Bench, cycles: int) -> dict:
             core.cycle(clock())
             log = core.trials.current
             if log is not None and log is not wrapped_log:
-                patched.wrap(log, "append", timers, "record_and_end_check")
+                # append_packed since the loop packs each row once; append before (the bench
+                # measures both sides of that change)
+                record = "append_packed" if hasattr(log, "append_packed") else "append"
+                patched.wrap(log, record, timers, "record_and_end_check")
                 wrapped_log = log
             if core.task is not None and core.task is not wrapped_task:
                 core.task = wrapped_task = _TimedTask(core.task, timers)

@@ -89,6 +89,12 @@ class SimulatedHD2:
             true_hand_position_m=p.true_hand_position_m(),
         )
 
+    def sample(self) -> tuple[float, list[float]]:
+        """(time_s, the 15 floats of ``HapticPhysics.snapshot_values``): :meth:`read` without
+        arrays, for the gateway's 1 kHz cycle."""
+        p = self.physics
+        return p.data.time, p.snapshot_values()
+
     def apply_force(self, force_n) -> None:
         """Total robot force (3,) N to hold from the next step; clipped to ``max_force_n``."""
         self.physics.set_motor_force(force_n)

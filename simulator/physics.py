@@ -74,6 +74,7 @@ class HapticPhysics:
         self._skip_stage = int(mujoco.mjtStage.mjSTAGE_VEL)
         d = self.data  # MjData's arrays are stable views of its buffer (reset does not reallocate)
         self._snapshot_views = (d.qpos, d.qvel, d.qacc, d.sensordata[self._sensor_slice], d.actuator_force)
+        self._ctrl = d.ctrl
         self.reset()
         rot = self.data.site_xmat[self._site].reshape(3, 3).copy()
         if not np.allclose(rot, np.eye(3)):
@@ -97,11 +98,14 @@ class HapticPhysics:
         if fx - fx != 0.0 or fy - fy != 0.0 or fz - fz != 0.0:
             raise ValueError(f"motor force must be finite; got {[float(fx), float(fy), float(fz)]}")
         # MuJoCo clamps ctrl to ctrlrange itself (ctrllimited); applied_force_n shows the result.
-        self.data.ctrl[:3] = force_n
+        # Three item stores: a slice store converts the sequence to an array first (the 1 kHz path).
+        ctrl = self._ctrl
+        ctrl[0], ctrl[1], ctrl[2] = fx, fy, fz
 
     def set_hand_force(self, force_n, hand_position_m=None) -> None:
         """Apply the person's force (3,) N to the hand side; optionally record the true hand point."""
-        self._hand_xfrc[:3] = force_n
+        xfrc = self._hand_xfrc
+        xfrc[0], xfrc[1], xfrc[2] = force_n
         if hand_position_m is not None:
             self._true_hand = hand_position_m
 
@@ -145,6 +149,17 @@ class HapticPhysics:
             buf[9:12] = self._site_rotation @ buf[9:12]
         buf[9:12] *= -1.0
         return buf
+
+    def snapshot_values(self) -> list[float]:
+        """The 15 numbers of :meth:`snapshot`, in its order, as Python floats (the 1 kHz read).
+
+        The gateway works on floats: one ``tolist`` per buffer and the force's sign on floats
+        cost less than building an array and converting it again.
+        """
+        qpos, qvel, qacc, sensor, applied = self._snapshot_views
+        force = sensor.tolist() if self._site_rotation is None else (self._site_rotation @ sensor).tolist()
+        return [*qpos.tolist(), *qvel.tolist(), *qacc.tolist(), -force[0], -force[1], -force[2],
+                *applied.tolist()]  # fmt: skip
 
     # --- named accessors (copies) --------------------------------------------------------
     def time_s(self) -> float:

@@ -22,7 +22,8 @@ import numpy as np
 from simulator.errors import UnknownNameError
 from wire.tasks import TASKS as CATALOGUE
 
-__all__ = ["Task", "TrialMetrics", "DoorTask", "CakeTask", "TASKS", "make_task"]
+__all__ = ["Task", "TrialMetrics", "DoorTask", "CakeTask", "DoorCompletion", "CakeCompletion", "TASKS",
+           "make_task"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,12 @@ class Task:
 
     def direction(self, position_m) -> np.ndarray:
         """(3,) unit vector along which progress is made at ``position_m`` (for simple assists)."""
+        raise NotImplementedError
+
+    def completion(self):
+        """A fresh tracker of whether a trial is completed yet, fed its samples as they come
+        (``update(time_s, position_m) -> bool``): the verdict of ``evaluate(...).completed``
+        over the samples so far, at a cost per new sample, not per sample so far."""
         raise NotImplementedError
 
 
@@ -104,6 +111,9 @@ class DoorTask(Task):
 
     def direction(self, position_m) -> np.ndarray:
         return np.array([1.0, 0.0, 0.0])
+
+    def completion(self) -> "DoorCompletion":
+        return DoorCompletion(self)
 
     def evaluate(self, time_s, position_m, force_n) -> TrialMetrics:
         t = np.asarray(time_s, dtype=float)
@@ -186,6 +196,9 @@ class CakeTask(Task):
         angle = math.atan2(position_m[1] - cy, position_m[0] - cx)
         return np.array([-math.sin(angle), math.cos(angle), 0.0])
 
+    def completion(self) -> "CakeCompletion":
+        return CakeCompletion(self)
+
     def evaluate(self, time_s, position_m, force_n) -> TrialMetrics:
         t = np.asarray(time_s, dtype=float)
         pos = np.asarray(position_m, dtype=float)
@@ -222,6 +235,66 @@ class CakeTask(Task):
             details={"max_depth_m": max_depth, "arc_turned_rad": turned,
                      "final_depth_m": float(depth[-1])},
         )
+
+
+class DoorCompletion:
+    """Is a door trial completed yet? ``update`` takes the trial's next samples, time (n,) s and
+    position (n, 3) m, in order, and returns ``DoorTask.evaluate(...).completed`` over all
+    samples so far (opened to the target within the time limit of the first sample)."""
+
+    def __init__(self, task: DoorTask) -> None:
+        self._task = task
+        self._t0: float | None = None
+        self.completed = False
+
+    def update(self, time_s, position_m) -> bool:
+        t = np.asarray(time_s, dtype=float)
+        if self.completed or t.size == 0:
+            return self.completed
+        if self._t0 is None:
+            self._t0 = float(t[0])
+        k = self._task
+        in_time = (t - self._t0) <= k.time_limit_s + 1e-9
+        self.completed = bool(np.any((np.asarray(position_m)[:, 0] >= k.target_opening_m) & in_time))
+        return self.completed
+
+
+class CakeCompletion:
+    """Is a cake trial completed yet? ``update`` as :class:`DoorCompletion`'s, the verdict of
+    ``CakeTask.evaluate(...).completed``: what it needs of the samples before (the first
+    sample, whether the knife has reached depth, the largest path error since) is carried."""
+
+    def __init__(self, task: CakeTask) -> None:
+        self._task = task
+        self._t0: float | None = None
+        self._cutting_started = False
+        self._max_path_error_m = 0.0
+        self.completed = False
+
+    def update(self, time_s, position_m) -> bool:
+        t = np.asarray(time_s, dtype=float)
+        if self.completed or t.size == 0:
+            return self.completed
+        if self._t0 is None:
+            self._t0 = float(t[0])
+        k, pos = self._task, np.asarray(position_m, dtype=float)
+        cutting = (k.surface_height_m - pos[:, 2]) >= k.target_depth_m - k.depth_tolerance_m
+        first = 0
+        if not self._cutting_started:
+            hits = np.flatnonzero(cutting)
+            if not hits.size:
+                return False
+            first, self._cutting_started = int(hits[0]), True
+        cx, cy = k.arc_center_m
+        x, y = pos[first:, 0] - cx, pos[first:, 1] - cy
+        radial_error = np.abs(np.hypot(x, y) - k.arc_radius_m)
+        running_error = np.maximum.accumulate(np.maximum(radial_error, self._max_path_error_m))
+        self._max_path_error_m = float(running_error[-1])
+        done = (cutting[first:] & ((t[first:] - self._t0) <= k.time_limit_s + 1e-9)
+                & (np.arctan2(y, x) >= k.arc_angle_rad - k.angle_tolerance_rad)
+                & (running_error <= k.path_tolerance_m))  # fmt: skip
+        self.completed = bool(np.any(done))
+        return self.completed
 
 
 TASKS: dict[str, type[Task]] = {"door": DoorTask, "cake": CakeTask}  # every catalogue task's physics

@@ -104,6 +104,9 @@ class FakeDevice:
         self.zeroed += 1
         self.applied.append([0.0, 0.0, 0.0])
 
+    def prepare(self, task, params):
+        self.prepared = (task, params)
+
 
 class SpringTask:
     name = "spring"
@@ -114,6 +117,14 @@ class SpringTask:
 
     def evaluate(self, t, p, f):
         return {"completed": False, "samples": len(t)}
+
+    def completion(self):
+        return Never()
+
+
+class Never:
+    def update(self, time_s, position_m):
+        return False
 
 
 class Clock:
