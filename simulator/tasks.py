@@ -67,6 +67,8 @@ class Task:
 
 def _floats(vector) -> list[float]:
     """A (3,) array or sequence as Python floats (scalar maths on them is ~10× cheaper)."""
+    if type(vector) is list:  # the gateway's stand-in reads lists of floats already
+        return vector
     return vector.tolist() if isinstance(vector, np.ndarray) else [float(v) for v in vector]
 
 

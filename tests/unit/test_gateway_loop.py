@@ -363,3 +363,41 @@ def test_states_are_batched_every_sample_once_and_a_batch_never_spans_two_trials
                         if kind == "states" and decode(b, StateBatch).trial_id == 1)  # fmt: skip
     assert last_of_trial < ended  # the trial's last samples go out before its end event
     assert core.states_published == len(seqs) and core.messages_published == len(batches)
+
+
+def test_trial_time_starts_at_the_trial_s_first_sample_on_a_device_whose_clock_runs_on():
+    core, dev, states, events = make_core()
+    for _ in range(300):  # the device has been up 0.3 s, as an HD2's clock would have
+        core.cycle()
+    start(core, duration_s=0.05)
+    log = core.trials.get(1)
+    assert dev.prepared[0] is core.task and dev.prepared[1].task == "spring"
+    assert log.trial_time_s()[0] == 0.0 and log.started_device_s == pytest.approx(0.3, abs=0.002)
+    for _ in range(60):
+        core.cycle()
+    assert log.end_reason == "timeout" and 49 <= log.n_rows <= 52
+
+
+class Reach:
+    """Completed once the handle has been beyond 5 cm; remembers what it was fed."""
+
+    def __init__(self):
+        self.fed = []
+
+    def update(self, time_s, position_m):
+        self.fed.append(len(time_s))
+        return bool(np.any(position_m[:, 0] > 0.05))
+
+
+def test_success_is_checked_on_the_new_rows_only_and_ends_the_trial():
+    core, dev, states, events = make_core()
+    reach = Reach()
+    core.task.completion = lambda: reach
+    start(core, duration_s=1.0)
+    for k in range(260):
+        if k == 150:
+            dev.x[0] = 0.1
+        core.cycle()
+    log = core.trials.get(1)
+    assert log.end_reason == "success" and log.n_rows == 200  # the check after the reach
+    assert reach.fed == [100, 100]  # each check saw only the rows since the one before
