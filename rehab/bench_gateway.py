@@ -16,6 +16,8 @@ are dropped: what zenoh does with them is ``rehab bench loop``'s business. Measu
 * ``baseline`` — the same ``run_loop`` and ``DeadlineSchedule`` with a cycle that does nothing:
   what waking up 1,000 times a second costs on this host, now;
 * ``compute`` — ``cycle()`` back to back (no sleeping) for as many cycles: CPU per cycle;
+* ``process`` (``--process``) — the real ``rehab gateway --device sim`` process beside a router
+  (plain TCP), idle and unsubscribed: its share of a core, per thread (``/proc``);
 * ``stages`` — the same back-to-back cycles with each part timed (device read, task render,
   safety, device apply + step, state publish, trial record and end check; ``rest`` is the loop's
   own bookkeeping): µs per cycle and share. The timers add their own cost, so ``stages`` is a
@@ -54,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rounds", type=int, default=3, help="rounds, each of every measurement (default 3)")
     parser.add_argument("--task", default="door", help="task rendered (door, cake)")
     parser.add_argument("--person", default="patient-1", help="who holds the handle (default patient-1)")
+    parser.add_argument("--process", action="store_true",
+                        help="also the real `rehab gateway` process (idle, nobody subscribed) per round, "
+                             "beside a real router (plain TCP)")
     parser.add_argument("--callgrind", action="store_true",
                         help="instructions per compute cycle under valgrind instead (slow: minutes)")
     parser.add_argument("--cycles", type=int, default=0, help=argparse.SUPPRESS)  # internal: callgrind child
@@ -121,8 +126,9 @@ def _scheduled(target, seconds: float) -> dict:
     cpu0 = time.process_time()
     run_loop(target, schedule, stats, lambda: clock() - t0 >= seconds, clock=clock)
     cpu, wall = time.process_time() - cpu0, clock() - t0
+    # cycles_per_s < 1000 on a loaded host: skipped deadlines lower the share, not the cost
     return {"cycles": stats.cycles, "cpu_us_per_cycle": cpu / stats.cycles * 1e6,
-            "core_share": cpu / wall, "late_cycles": schedule.late_cycles,
+            "core_share": cpu / wall, "cycles_per_s": stats.cycles / wall, "late_cycles": schedule.late_cycles,
             "skipped_cycles": schedule.skipped_cycles}  # fmt: skip
 
 
@@ -263,12 +269,14 @@ class _TimedTask:
         return getattr(self._task, name)
 
 
-def _round(bench: _Bench, seconds: float, reverse: bool) -> dict:
+def _round(bench: _Bench, seconds: float, reverse: bool, process: bool) -> dict:
     order = ("gateway", "baseline")[:: -1 if reverse else 1]
     out: dict = {"load_average": os.getloadavg()}
     for name in order:
         out["scheduled" if name == "gateway" else "baseline"] = _scheduled(
             bench if name == "gateway" else _Idle(), seconds)
+    if process:
+        out["process"] = _process(seconds, bench.task_name)
     cycles = max(1000, int(seconds * RATE_HZ))
     out["compute"] = _compute(bench, cycles)
     out["stages"] = _stages(bench, cycles)
@@ -300,7 +308,52 @@ def _summary(rounds: list[dict]) -> dict:
         "compute_cpu_us_per_cycle": _median(rounds, "compute", "cpu_us_per_cycle"),
         "stage_us_per_cycle": {k: round(_median(rounds, "stages", "us_per_cycle", k), 2) for k in stage_names},
         "stage_share": {k: round(_median(rounds, "stages", "share", k), 3) for k in stage_names},
+        **({"process_core_share": _median(rounds, "process", "core_share"),
+            "process_cpu_us_per_cycle": _median(rounds, "process", "cpu_us_per_cycle")}
+           if "process" in rounds[0] else {}),
     }
+
+
+# -- the real process -------------------------------------------------------------------------
+def _thread_cpu(pid: int) -> dict[str, float]:
+    """CPU seconds (user + system) per thread name of process ``pid`` (``/proc/<pid>/task``)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for task_dir in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task_dir / "comm").read_text().strip()
+            stat = (task_dir / "stat").read_bytes().decode(errors="replace")
+        except OSError:  # the thread ended meanwhile
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()  # the name may hold spaces
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
+def _process(seconds: float, task: str) -> dict:
+    """``rehab gateway --device sim`` as a process beside a router, idle (no trial, nobody
+    subscribed to its states): its CPU per 1 kHz cycle, its share of a core, per thread."""
+    from rehab.processes import ProcessGroup, cpu_seconds, free_port, port_open, wait_until
+
+    with tempfile.TemporaryDirectory(prefix="bench-gw-") as tmp, \
+            ProcessGroup(tmp, env={"REHAB_INSECURE": "1"}) as group:  # fmt: skip
+        port = free_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        group.start("router", "router", "--listen", endpoint)
+        wait_until(lambda: port_open(port), 30, "the router", check=group.check)
+        gateway = group.start("gateway", "gateway", "--device", "sim", "--task", task, "--connect", endpoint)
+        wait_until(lambda: "running" in gateway.log_tail(), 60, "the gateway", check=group.check)
+        time.sleep(2.0)  # warm-up: the loop's first cycles, zenoh's connection
+        pid = gateway.popen.pid
+        cpu0, threads0, t0 = cpu_seconds(pid), _thread_cpu(pid), time.monotonic()
+        time.sleep(seconds)
+        cpu1, threads1, wall = cpu_seconds(pid), _thread_cpu(pid), time.monotonic() - t0
+        group.check()
+    share = (cpu1 - cpu0) / wall
+    threads = {name: round((threads1[name] - threads0.get(name, 0.0)) / wall, 4)
+               for name in threads1 if threads1[name] > threads0.get(name, 0.0)}  # fmt: skip
+    return {"core_share": share, "cpu_us_per_cycle": share / RATE_HZ * 1e6,
+            "thread_core_share": dict(sorted(threads.items(), key=lambda kv: -kv[1]))}
 
 
 # -- callgrind: instructions per cycle ---------------------------------------------------------
@@ -341,7 +394,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     bench = _Bench(args.task, args.person)
     _compute(bench, 500)  # warm-up: imports, first trial, caches
-    rounds = [_round(bench, args.seconds, reverse=bool(i % 2)) for i in range(args.rounds)]
+    rounds = [_round(bench, args.seconds, bool(i % 2), args.process) for i in range(args.rounds)]
     report = {"task": args.task, "person": args.person, "seconds": args.seconds, "rate_hz": RATE_HZ,
               "median": _summary(rounds), "rounds": rounds, "trials_started": bench.trials_started,
               "load_average_end": os.getloadavg()}  # fmt: skip
