@@ -5,8 +5,11 @@ What it declares on the session (``{p}`` = prefix):
 * liveliness subscriber ``{p}/alive/**`` (history): gateways = devices online, learners, assists;
 * subscribers ``{p}/device/*/status`` (DeviceStatus), ``{p}/device/*/fault`` (FaultEvent:
   watchdog / device faults between two statuses), ``{p}/device/*/session`` (SessionEvent),
-  ``{p}/assist/*/status`` (the assist's counters: which model it holds per task) and
-  ``{p}/assist/*/status/performance`` (its per-trial summary);
+  ``{p}/assist/*/status`` (the assist's counters: which model it holds per task),
+  ``{p}/assist/*/status/performance`` (its per-trial summary) and ``{p}/learner/recordings``
+  (RecordingEvent: a trial's recording stored or refused — a demonstration's end waits for it
+  instead of polling the learner, and asks the learner only every ``recording_retry_s`` in case
+  the event was missed, e.g. published while this service was down);
 * per telemetry stream, a subscriber on ``{p}/device/{dev}/state`` (undeclared when it closes).
 
 Commands are ``wire.rpc.call`` requests to ``{p}/device/{dev}/control`` and
@@ -38,8 +41,8 @@ from clinic.telemetry import Decimator
 from wire.errors import InvalidIdError
 from wire.keys import Keys, validate_id
 from wire.state_batch import HapticState, StateBatch
-from wire.messages import (DecodeCounters, DeviceStatus, FaultEvent, ServiceStatus, SessionEvent,
-                           StateFlags)
+from wire.messages import (DecodeCounters, DeviceStatus, FaultEvent, RecordingEvent, ServiceStatus,
+                           SessionEvent, StateFlags)
 from wire.rpc import PeerUnavailable, RemoteError, call
 
 __all__ = ["ZenohBus"]
@@ -88,14 +91,19 @@ class ZenohBus:
 
     def __init__(self, session, keys_prefix: str = "rehab", *, timeout_s: float = 5.0,
                  summary_wait_s: float = 1.5, recording_timeout_s: float = 12.0,
-                 job_poll_s: float = 0.5, owns_session: bool = False) -> None:
+                 recording_retry_s: float = 1.0, job_poll_s: float = 0.5,
+                 owns_session: bool = False) -> None:  # fmt: skip
         self.session, self.keys = session, Keys(keys_prefix)
         self.timeout_s, self.summary_wait_s = timeout_s, summary_wait_s
         self.recording_timeout_s, self.job_poll_s = recording_timeout_s, job_poll_s
+        self.recording_retry_s = recording_retry_s
         self._owns_session = owns_session
-        self.counters = {name: DecodeCounters() for name in ("status", "fault", "session", "assist", "state")}
+        self.counters = {name: DecodeCounters() for name in ("status", "fault", "session", "assist", "state",
+                                                             "recording")}  # fmt: skip
         self._lock = threading.RLock()
         self._summary_arrived = threading.Condition(self._lock)
+        self._recording_arrived = threading.Condition(self._lock)
+        self._recording_events: OrderedDict[str, RecordingEvent] = OrderedDict()  # by trial uid
         self._devices: dict[str, _Device] = {}
         self._live = _Live()
         self._trials: dict[str, _Trial] = {}  # clinic trial id -> what the bus knows of it
@@ -120,6 +128,7 @@ class ZenohBus:
             session.declare_subscriber(self.keys.all_devices("session"), self._on_session),
             session.declare_subscriber(f"{p}/assist/*/status", self._on_assist_status),
             session.declare_subscriber(f"{p}/assist/*/status/performance", self._on_summary),
+            session.declare_subscriber(self.keys.learner_recordings, self._on_recording),
         ]
         self._prime_liveliness(f"{p}/alive/**", 1.0)
         self._job_thread = threading.Thread(target=self._watch_jobs, name="zenoh-bus-jobs", daemon=True)
@@ -243,6 +252,17 @@ class ZenohBus:
             while len(self._summaries) > 256:
                 self._summaries.popitem(last=False)
             self._summary_arrived.notify_all()
+
+    def _on_recording(self, sample) -> None:
+        event = self.counters["recording"].try_decode(sample.payload.to_bytes(), RecordingEvent)
+        if event is None:
+            return
+        with self._lock:
+            self._recording_events[event.trial_uid] = event
+            self._recording_events.move_to_end(event.trial_uid)
+            while len(self._recording_events) > 512:
+                self._recording_events.popitem(last=False)
+            self._recording_arrived.notify_all()
 
     def _on_session(self, sample) -> None:
         event = self.counters["session"].try_decode(sample.payload.to_bytes(), SessionEvent)
@@ -512,22 +532,47 @@ class ZenohBus:
         if trial is None or trial.device_trial_id is None:
             return busmod.RecordingResult(trial_id, False, "the trial never started on the device")
         deadline = time.monotonic() + self.recording_timeout_s
+        ask_at = time.monotonic() + self.recording_retry_s  # the learner's event usually comes first
         while True:
             if not self._learner_online():
                 return busmod.RecordingResult(trial_id, False, "the learner went offline before it "
                                               "stored the recording (restart it and repeat the trial)")
-            answer = self._learner("trials", {"session_id": trial.session_id})
-            found = self._recording_in(trial_id, answer.get("trials", []), uid, trial.device_id,
-                                       trial.device_trial_id)
-            if found is not None:
-                return found
-            refused = answer.get("refused", {})
-            if uid is not None and uid in refused:
-                return busmod.RecordingResult(trial_id, False, str(refused[uid]), recording_id="")
-            if time.monotonic() > deadline:
+            with self._lock:
+                told = self._recording_told(trial_id, uid, trial.device_id, trial.device_trial_id)
+            if told is not None:
+                return told
+            now = time.monotonic()
+            if now >= ask_at:  # the fallback: an event missed (or published before we listened)
+                ask_at = now + self.recording_retry_s
+                answer = self._learner("trials", {"session_id": trial.session_id})
+                found = self._recording_in(trial_id, answer.get("trials", []), uid, trial.device_id,
+                                           trial.device_trial_id)
+                if found is not None:
+                    return found
+                refused = answer.get("refused", {})
+                if uid is not None and uid in refused:
+                    return busmod.RecordingResult(trial_id, False, str(refused[uid]), recording_id="")
+            if now > deadline:
                 raise busmod.BusTimeout(f"the learner stored no recording of trial {trial_id} "
                                         f"within {self.recording_timeout_s} s")
-            time.sleep(0.1)
+            with self._lock:
+                if self._recording_told(trial_id, uid, trial.device_id, trial.device_trial_id) is None:
+                    self._recording_arrived.wait(max(0.0, min(ask_at, deadline) - now))
+
+    def _recording_told(self, trial_id: str, uid: str | None, device_id: str,
+                        device_trial_id: int) -> busmod.RecordingResult | None:
+        """The verdict the learner's RecordingEvents gave on ``trial_id`` (caller holds the lock):
+        a stored one found by :meth:`_recording_in`'s rule, or a refusal of its uid."""
+        events = list(self._recording_events.values())
+        stored = [{"trial_uid": e.trial_uid, "device_id": e.device_id, "trial_id": e.trial_id,
+                   "n_samples": e.n_samples} for e in events if e.event == "stored"]  # fmt: skip
+        found = self._recording_in(trial_id, stored, uid, device_id, device_trial_id)
+        if found is not None:
+            return found
+        refusal = self._recording_events.get(uid) if uid is not None else None
+        if refusal is not None and refusal.event == "refused":
+            return busmod.RecordingResult(trial_id, False, refusal.reason, recording_id="")
+        return None
 
     def find_recording(self, trial_id: str, *, session_id: str, device_id: str,
                        device_trial_id: int | None) -> busmod.RecordingResult | None:
@@ -653,9 +698,12 @@ class ZenohBus:
                 data = self._learner("trial_samples", {"trial_uid": uid, "rate_hz": float(rate_hz)})
                 break
             except busmod.RecordingPending:
-                if time.monotonic() >= deadline:
+                now = time.monotonic()
+                if now >= deadline:
                     raise
-                time.sleep(0.1)
+                with self._lock:  # stored (or refused) is announced: ask again then, or after a while
+                    if uid not in self._recording_events:
+                        self._recording_arrived.wait(min(self.recording_retry_s, deadline - now))
         return busmod.TrialSamples(
             trial_id=trial_id, rate_hz=float(data["rate_hz"]), time_s=data["trial_time_s"],
             position_m=data["position_m"], velocity_m_s=data["velocity_m_s"], force_n=data["force_n"],

@@ -1,9 +1,14 @@
 """The learner service: the Zenoh adapter around recording, training and the model registry.
 
 Subscribes to every device's session events and state; records each trial (gap-checked, and
-repaired from the gateway's own record when the stream lost samples); trains model versions as
-background jobs; announces the current version of each task; serves versions by id. It talks
-to the other services only through Zenoh — never a shared filesystem.
+repaired from the gateway's own record when the stream lost samples) and publishes each
+verdict as a ``RecordingEvent`` (stored / refused) on ``{p}/learner/recordings``; trains model
+versions as background jobs; announces the current version of each task; serves versions by
+id. It talks to the other services only through Zenoh — never a shared filesystem.
+
+Work off zenoh's callback threads runs on two bounded pools, never a thread per event: storing
+and catching up trials (a few workers: a repair may wait on the gateway for seconds), and
+training (one worker: a fit takes the CPU; jobs queue behind it as ``queued``).
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import re
 import threading
 import time
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +35,7 @@ from wire.messages import (
     DecodeCounters,
     ModelAnnouncement,
     ModelBlob,
+    RecordingEvent,
     ServiceStatus,
     SessionEvent,
     TrialRecord,
@@ -104,6 +111,10 @@ class LearnerService:
         self._catch_up_again: set[str] = set()  # ... and asked again meanwhile
         self._jobs: dict[str, TrainingJob] = {}
         self._lock = threading.Lock()
+        self._storing = ThreadPoolExecutor(max_workers=4, thread_name_prefix="learner-store")
+        self._training = ThreadPoolExecutor(max_workers=1, thread_name_prefix="learner-train")
+        self._recording_seq = 0
+        self._recording_pub = session.declare_publisher(keys.learner_recordings, **qos.SESSION.kwargs())
         self._announce_seq = 0
         self._announcers = {}
         self._declared = [
@@ -145,6 +156,7 @@ class LearnerService:
                     f"device_lost: {device} started trial {event.trial_id} before trial "
                     f"{unended.meta['trial_id']} ended (its gateway restarted, or the end was lost)")
                 log.warning("trial %s not kept: %s", unended.trial_uid, self.refusals[unended.trial_uid])
+                self._tell_refused(unended, self.refusals[unended.trial_uid])
                 self._catch_up_later(device)
         elif event.event == "trial_ended":
             with self._lock:
@@ -154,7 +166,7 @@ class LearnerService:
                     self._finishing.add(recording.trial_uid)
             if ours:
                 # Finishing may query the gateway: never do it on zenoh's callback thread.
-                threading.Thread(target=self._finish, args=(recording, event), daemon=True).start()
+                self._storing.submit(self._finish, recording, event)
             else:  # a trial that started before we did (or while we were down): fetch it
                 self._catch_up_later(device)
 
@@ -175,6 +187,7 @@ class LearnerService:
 
     def _finish(self, recording: TrialRecording, event: SessionEvent) -> None:
         metrics = dict(event.metrics)
+        stored: RecordedTrial | None = None
         try:
             if recording.complete and recording.n_samples > 0:
                 trial = recording.finish(metrics)
@@ -183,6 +196,7 @@ class LearnerService:
                 self.stats["trials_repaired"] += 1
             self.store.save(trial)
             self.stats["trials_saved"] += 1
+            stored = trial
         except RecordingRefused as exc:
             self.stats["trials_refused"] += 1
             self.refusals[recording.trial_uid] = str(exc)
@@ -194,6 +208,36 @@ class LearnerService:
         finally:
             with self._lock:
                 self._finishing.discard(recording.trial_uid)
+        # told once no longer pending: whoever acts on the event finds the trials op agreeing
+        if stored is not None:
+            self._tell_stored(stored)
+        else:
+            self._tell_refused(recording, self.refusals[recording.trial_uid])
+
+    # -- recording events --------------------------------------------------------------------
+    def _tell(self, event: str, uid: str, device: str, meta: dict, session_id: str,
+              n_samples: int = 0, source: str = "", reason: str = "") -> None:
+        """Publish a RecordingEvent (after the trial's file is committed, or its refusal noted,
+        and it is no longer pending)."""
+        with self._lock:
+            self._recording_seq += 1
+            seq = self._recording_seq
+        msg = RecordingEvent(seq=seq, stamp_ns=time.time_ns(), event=event, trial_uid=uid,
+                             device_id=device, trial_id=int(meta.get("trial_id", 0)),
+                             session_id=session_id, n_samples=n_samples, source=source,
+                             reason=reason[:4096])  # fmt: skip
+        try:
+            self._recording_pub.put(encode(msg))
+        except Exception:  # noqa: BLE001 - closing: the trials op still answers for it
+            log.info("recording event for %s not published (session closing)", uid)
+
+    def _tell_stored(self, trial: RecordedTrial) -> None:
+        self._tell("stored", trial.trial_uid, trial.device_id, trial.meta, trial.session_id,
+                   trial.n_samples, trial.source)  # fmt: skip
+
+    def _tell_refused(self, recording: TrialRecording, reason: str) -> None:
+        self._tell("refused", recording.trial_uid, recording.device_id, recording.meta,
+                   recording.session_id, reason=reason)  # fmt: skip
 
     # -- catching up -------------------------------------------------------------------------
     def _catch_up_later(self, device: str) -> None:
@@ -202,8 +246,7 @@ class LearnerService:
                 self._catch_up_again.add(device)  # it may have listed before this trial ended
                 return
             self._catching_up.add(device)
-        threading.Thread(target=self._catch_up, args=(device,), name=f"learner-catch-up-{device}",
-                         daemon=True).start()
+        self._storing.submit(self._catch_up, device)
 
     def _catch_up(self, device: str) -> None:
         while True:
@@ -242,13 +285,17 @@ class LearnerService:
                                        str(entry.get("session_id", "")), meta)
             try:
                 data, metrics = self._device_record(recording, with_metrics=True)
-                self.store.save(recording.repaired(data, metrics))
+                trial = recording.repaired(data, metrics)
+                self.store.save(trial)
                 self.refusals.pop(uid, None)
                 self.stats["trials_caught_up"] += 1
                 log.info("caught up trial %s from %s's record", uid, device)
             except (RecordingRefused, OSError) as exc:
                 self.refusals[uid] = str(exc)
                 log.warning("trial not caught up: %s", exc)
+                self._tell_refused(recording, str(exc))
+            else:
+                self._tell_stored(trial)
 
     def _pending(self, uid: str) -> bool:
         """True while ``uid`` is still being recorded or stored."""
@@ -356,8 +403,7 @@ class LearnerService:
         self._jobs[job.job_id] = job
         self.stats["jobs"] += 1
         meta = {k: str(p[k]) for k in ("device_id", "therapist_id", "session_id") if k in p}
-        threading.Thread(target=self._run_job, args=(job, spec, uids, meta, bool(p.get("promote", False))),
-                         name=f"train-{job.job_id}", daemon=True).start()
+        self._training.submit(self._run_job, job, spec, uids, meta, bool(p.get("promote", False)))
         return job.as_dict()
 
     def _run_job(self, job: TrainingJob, spec: TrainingSpec, uids: list[str], meta: dict, promote: bool) -> None:
@@ -537,7 +583,9 @@ class LearnerService:
 
     def close(self) -> None:
         self._stop.set()
-        for entity in self._declared:
+        for pool in (self._storing, self._training):
+            pool.shutdown(wait=False, cancel_futures=True)
+        for entity in (*self._declared, self._recording_pub):
             try:
                 entity.undeclare()
             except Exception:

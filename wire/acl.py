@@ -144,6 +144,7 @@ def role_grants(role: str, keys: Keys) -> tuple[Grant, ...]:
             Grant("serve", f"{p}/models/*/current", "current model of a task"),
             Grant("publish", f"{p}/models/*/current", "model announcements"),
             Grant("publish", f"{p}/learner/*/status", "learner ServiceStatus"),
+            Grant("publish", keys.learner_recordings, "a trial's recording stored / refused"),
             Grant("token", keys.alive_any("learner"), "learner online"),
         )
     if role == "api":  # clinic/zenoh_bus.py
@@ -154,6 +155,7 @@ def role_grants(role: str, keys: Keys) -> tuple[Grant, ...]:
             Grant("subscribe", keys.all_devices("state"), "telemetry streams"),
             Grant("subscribe", f"{p}/assist/*/status", "assist status"),
             Grant("subscribe", f"{p}/assist/*/status/performance", "per-trial summaries"),
+            Grant("subscribe", keys.learner_recordings, "recordings stored / refused"),
             Grant("query", keys.all_devices("control"), "start/stop trial, estop, rearm, status"),
             Grant("query", keys.learner_control, "train / promote / roll back / recordings"),
             Grant("query", f"{p}/assist/*/status/performance", "a missed per-trial summary"),

@@ -13,6 +13,7 @@ Layout (``{p}`` = prefix, default ``rehab``; ``{dev}`` = device id)::
     {p}/models/{task}/current            ModelAnnouncement (latest version of the task's model)
     {p}/models/{task}/versions/{model_id}  queryable: ModelBlob
     {p}/learner/control                  queryable: ControlRequest -> ControlReply
+    {p}/learner/recordings               RecordingEvent (a trial's recording stored / refused)
     {p}/alive/{service}/{instance}       liveliness tokens
 
 Sequence numbers and versions travel in payloads, never in keys (publishers are declared once).
@@ -147,6 +148,11 @@ class Keys:
     def learner_control(self) -> str:
         """Learner control queryable."""
         return f"{self.prefix}/learner/control"
+
+    @property
+    def learner_recordings(self) -> str:
+        """RecordingEvent: the learner stored (or refused) a trial's recording."""
+        return f"{self.prefix}/learner/recordings"
 
     def alive(self, service: str, instance: str) -> str:
         """Liveliness token of one service instance."""

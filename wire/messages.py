@@ -512,6 +512,39 @@ class ServiceStatus(_MapMessage):
 
 
 @dataclass(frozen=True)
+class RecordingEvent(_MapMessage):
+    """The learner's verdict on one trial's recording: ``stored`` (``n_samples``, ``source``:
+    stream / repaired / device) or ``refused`` (``reason``). Whoever waits for a recording
+    listens for it instead of polling the learner; the learner's ``trials`` op stays the
+    fallback for an event missed."""
+
+    seq: int
+    stamp_ns: int
+    event: str  # 'stored' | 'refused'
+    trial_uid: str
+    device_id: str
+    trial_id: int  # the gateway's trial number
+    session_id: str = ""
+    n_samples: int = 0
+    source: str = ""
+    reason: str = ""
+
+    KIND: ClassVar[str] = "recording_event"
+    MAX_BYTES: ClassVar[int] = 16 * 1024
+    EVENTS: ClassVar[tuple[str, ...]] = ("stored", "refused")
+    SCHEMA: ClassVar[dict[str, Checker]] = {
+        "event": _enum(*EVENTS),
+        "trial_uid": _str(256),
+        "device_id": _str(128),
+        "trial_id": _uint,
+        "session_id": _str(128),
+        "n_samples": _uint,
+        "source": _str(32),
+        "reason": _str(4096),
+    }
+
+
+@dataclass(frozen=True)
 class TrialRecord(_MapMessage):
     """The device-side record of one trial: ``n_rows`` × ``len(columns)`` float64 samples.
 
@@ -575,11 +608,11 @@ class TrialRecord(_MapMessage):
 
 Message = (
     StateBatch | ForceCommand | SessionEvent | DeviceStatus | FaultEvent | ModelAnnouncement
-    | ModelBlob | ControlRequest | ControlReply | ServiceStatus | TrialRecord
+    | ModelBlob | ControlRequest | ControlReply | ServiceStatus | TrialRecord | RecordingEvent
 )  # fmt: skip
 MESSAGE_TYPES: tuple[type, ...] = (
     StateBatch, ForceCommand, SessionEvent, DeviceStatus, FaultEvent, ModelAnnouncement,
-    ModelBlob, ControlRequest, ControlReply, ServiceStatus, TrialRecord,
+    ModelBlob, ControlRequest, ControlReply, ServiceStatus, TrialRecord, RecordingEvent,
 )  # fmt: skip
 KINDS: dict[str, type] = {cls.KIND: cls for cls in MESSAGE_TYPES}
 
