@@ -61,6 +61,9 @@ class _Device:
     last_seen_ns: int | None = None
     estop_override: tuple[bool, int] | None = None  # (latched, at_ns) until a newer status
     faults: dict[str, tuple[bool, int]] = field(default_factory=dict)  # FaultEvent reason -> (active, stamp)
+    # The last trial_ended (device trial no., gateway stamp): a status older than it that still
+    # names that trial is out of date (statuses come at ~2 Hz, the end event at once).
+    ended: tuple[int, int] | None = None
     # Liveliness history (time.monotonic()): the last loss and the statuses around it.
     last: sm.StatusSample | None = None  # latest status received
     lost_at: float | None = None
@@ -278,6 +281,8 @@ class ZenohBus:
                 if clinic_id in self._trials:
                     self._trials[clinic_id].started_ns = event.stamp_ns
         elif event.event == "trial_ended":
+            with self._lock:
+                self._devices.setdefault(device_id, _Device()).ended = (event.trial_id, event.stamp_ns)
             try:
                 self._workers.submit(self._deliver_end, device_id, event)
             except RuntimeError:  # closing
@@ -342,6 +347,9 @@ class ZenohBus:
                        if (dev.faults[name][0] if name in dev.faults and dev.faults[name][1] > status_ns
                            else flags & bit))
         device_trial = status.trial_id if status else 0
+        if device_trial and dev.ended is not None and dev.ended[0] == device_trial \
+                and status.stamp_ns < dev.ended[1]:  # fmt: skip
+            device_trial = 0  # it ended after that status was sent (both stamps: the gateway's clock)
         current = None
         if device_trial:
             current = self._by_number.get((device_id, device_trial)) or f"device-trial-{device_trial}"
