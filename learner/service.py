@@ -28,6 +28,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from learner.model_package import ModelPackage
 from learner.recording import RecordedTrial, RecordingRefused, RecordingStore, TrialRecording
 from learner.registry import ModelRegistry, ModelVersion, RegistryError
+from learner.storage import sweep_temporaries
 from learner.training import TrainingRefused, TrainingSpec, train_package
 from wire import qos
 from wire.keys import Keys
@@ -99,6 +100,7 @@ class LearnerService:
         root = Path(data_dir)
         self.store = RecordingStore(root / "trials")
         self.registry = ModelRegistry(root / "models")
+        self._sweep(root)
         self.repair_timeout_s = repair_timeout_s
         self.counters = {"state": DecodeCounters(), "session": DecodeCounters(), "control": DecodeCounters()}
         self.stats = {"trials_saved": 0, "trials_repaired": 0, "trials_refused": 0, "trials_caught_up": 0,
@@ -129,6 +131,16 @@ class LearnerService:
         self._stop = threading.Event()
         self._status_thread = threading.Thread(target=self._status_loop, name="learner-status", daemon=True)
         self._status_thread.start()
+
+    @staticmethod
+    def _sweep(root: Path) -> None:
+        """A learner SIGKILLed inside a write leaves its temporary file (never a listed trial or
+        version: those appear only when complete): remove them before this learner writes."""
+        folders = [root / "trials", root / "models" / "current",
+                   *(p for p in (root / "models" / "versions").iterdir() if p.is_dir())]  # fmt: skip
+        for folder in folders:
+            for path in sweep_temporaries(folder):
+                log.warning("removed %s, left by a learner killed while writing it", path)
 
     # -- recording ---------------------------------------------------------------------------
     @staticmethod

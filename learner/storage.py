@@ -6,7 +6,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "sweep_temporaries"]
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -28,3 +28,17 @@ def atomic_write(path: Path, data: bytes) -> None:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def sweep_temporaries(folder: Path) -> list[Path]:
+    """Remove the temporary files a writer killed inside :func:`atomic_write` left in ``folder``
+    (``.<name>.<random>.tmp``; SIGKILL runs no cleanup) and return them. Only for a folder whose
+    one writer is starting: a live writer's temporary file would go too."""
+    removed = []
+    for path in sorted(Path(folder).glob(".*.tmp")):
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            continue
+        removed.append(path)
+    return removed

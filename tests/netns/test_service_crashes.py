@@ -55,7 +55,8 @@ def kept(clinic) -> Kept:
 
 def assert_intact(clinic, before: Kept) -> Kept:
     """Every recording and model version kept before is still there and whole, every listed
-    version loads, no version is half-written, and the audit lost no row and is consistent."""
+    version loads, no version is half-written, no temporary file is left, and the audit lost no
+    row and is consistent."""
     now = kept(clinic)
     store, registry = RecordingStore(clinic.data / "trials"), ModelRegistry(clinic.data / "models")
     for uid, n in before.recordings.items():
@@ -71,6 +72,7 @@ def assert_intact(clinic, before: Kept) -> Kept:
           f"{(now.current or '-')[:12]}), {now.audit_rows} audit rows; unlisted packages "
           f"{len(unlisted)}, temporary files {litter}")  # fmt: skip
     assert now.current == before.current
+    assert not litter, "temporary files left (a restarted learner sweeps them)"
     assert now.audit_rows >= before.audit_rows, "audit rows were lost"
     with sqlite3.connect(f"file:{clinic.db}?mode=ro", uri=True) as db:
         assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
