@@ -20,6 +20,12 @@ name ``"weighted_squares_approximation"``. The paper's printed eq. 9,
 
 Everything that does not depend on the query is precomputed once in :class:`ConditionalGMM`,
 so a query is two small matrix products, a log-sum-exp and the moment sums — no ``np.linalg``.
+
+:func:`condition` is the one place a mixture is conditioned: on any subset of its dimensions,
+the others marginalised (the marginal of a mixture keeps the weights and drops their rows and
+columns). Every conditional the project uses is one of its cases: ``[h; t]``
+(:meth:`ConditionalGMM.from_joint`, compiled for the 1 kHz loop by :mod:`learner.gmr_query`),
+``t`` alone (:mod:`learner.time_reference`) and no input at all (:func:`marginal_force`).
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import numpy as np
 __all__ = [
     "MIXTURE_COVARIANCES",
     "ConditionalGMM",
+    "condition",
     "AppendixSolution",
     "appendix_block_solution",
     "check_mixture",
@@ -47,6 +54,15 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 def check_mixture(weights, means, covariances, p: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Validate a joint GMM: weights (K,), means (K, D), covariances (K, D, D); p force dims."""
+    w, mu, cov = _check_arrays(weights, means, covariances)
+    d = mu.shape[1]
+    if not 1 <= p <= d - 2:
+        raise ValueError(f"need 1 <= p <= D - 2 (at least one hand axis and time); got p={p}, D={d}")
+    return w, mu, cov
+
+
+def _check_arrays(weights, means, covariances) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shapes, finiteness, normalised weights and symmetric covariances of any mixture."""
     w = np.asarray(weights, dtype=float)
     mu = np.asarray(means, dtype=float)
     cov = np.asarray(covariances, dtype=float)
@@ -58,8 +74,6 @@ def check_mixture(weights, means, covariances, p: int) -> tuple[np.ndarray, np.n
     d = mu.shape[1]
     if cov.shape != (k, d, d):
         raise ValueError(f"covariances must have shape ({k}, {d}, {d}); got shape {cov.shape}")
-    if not 1 <= p <= d - 2:
-        raise ValueError(f"need 1 <= p <= D - 2 (at least one hand axis and time); got p={p}, D={d}")
     for name, arr in (("weights", w), ("means", mu), ("covariances", cov)):
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{name} contain NaN/inf values")
@@ -72,18 +86,19 @@ def check_mixture(weights, means, covariances, p: int) -> tuple[np.ndarray, np.n
 
 @dataclass(frozen=True, eq=False)
 class ConditionalGMM:
-    """The precomputed conditional form of a joint GMM for the input ``x = [h; t]``.
+    """The precomputed conditional form of a GMM: outputs r (p dims) given inputs x (m dims).
 
-    Shapes, with K components, p force dims and m = q + 1 inputs:
+    Made by :func:`condition`; for the joint model's ``x = [h; t]`` (m = q + 1) by
+    :meth:`from_joint`. Shapes, with K components:
     ``input_mean`` (K, m) the μ_i^in; ``log_norm`` (K,) = log π_i − ½ (m log 2π + log det Σ_i^{in,in});
     ``whiten`` (K·m, m) stacks the L_i⁻¹ with Σ_i^{in,in} = L_i L_iᵀ, ``whiten_offset`` (K·m,)
     stacks L_i⁻¹ μ_i^in, so ``z_i = L_i⁻¹ (x − μ_i^in)``;
     ``gain`` (K, p, m) the G_i, ``offset`` (K, p) the c_i = μ_i^r − G_i μ_i^in,
-    ``cond_cov`` (K, p, p) the Σ̂_i.
+    ``cond_cov`` (K, p, p) the Σ̂_i. With m = 0 it is the marginal of r: the ϖ_i are the π_i.
     """
 
     p: int
-    q: int
+    m: int
     input_mean: np.ndarray
     log_norm: np.ndarray
     whiten: np.ndarray
@@ -97,42 +112,22 @@ class ConditionalGMM:
         return int(self.log_norm.size)
 
     @property
-    def m(self) -> int:
-        """Input dimension q + 1."""
-        return self.q + 1
+    def q(self) -> int:
+        """Hand dimensions m − 1, when the inputs are ``[h; t]``."""
+        return self.m - 1
+
+    @property
+    def input_precision(self) -> np.ndarray:
+        """(Σ_i^{in,in})⁻¹ = L_i⁻ᵀ L_i⁻¹: (K, m, m)."""
+        white = self.whiten.reshape(self.n_components, self.m, self.m)
+        return np.einsum("kji,kjl->kil", white, white)
 
     @classmethod
     def from_joint(cls, weights, means, covariances, p: int) -> "ConditionalGMM":
         """Condition a joint GMM (order ``[r, h, t]``) on its last D − p dimensions."""
         w, mu, cov = check_mixture(weights, means, covariances, p)
-        k, d = mu.shape
-        m = d - p
-        s_rr, s_ri, s_ii = cov[:, :p, :p], cov[:, :p, p:], cov[:, p:, p:]
-        try:
-            chol = np.linalg.cholesky(s_ii)
-        except np.linalg.LinAlgError:
-            raise ValueError("an input block Σ^{in,in} is not positive definite") from None
-        eye = np.broadcast_to(np.eye(m), (k, m, m))
-        chol_inv = np.linalg.solve(chol, eye)
-        # G = Σ_ri Σ_ii⁻¹ via two triangular solves: Σ_ii⁻¹ = L⁻ᵀ L⁻¹.
-        gain = np.einsum("kpm,kjm,kjn->kpn", s_ri, chol_inv, chol_inv)
-        cond_cov = s_rr - np.einsum("kpm,kqm->kpq", gain, s_ri)
-        cond_cov = 0.5 * (cond_cov + np.swapaxes(cond_cov, 1, 2))
-        with np.errstate(divide="ignore"):
-            log_w = np.log(w)
-        log_det = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-        mu_in = mu[:, p:]
-        return cls(
-            p=p,
-            q=m - 1,
-            input_mean=mu_in.copy(),
-            log_norm=log_w - 0.5 * (m * _LOG_2PI + log_det),
-            whiten=chol_inv.reshape(k * m, m),
-            whiten_offset=np.einsum("kij,kj->ki", chol_inv, mu_in).reshape(k * m),
-            gain=gain,
-            offset=mu[:, :p] - np.einsum("kpm,km->kp", gain, mu_in),
-            cond_cov=cond_cov,
-        )
+        d = mu.shape[1]
+        return condition(w, mu, cov, range(p), range(p, d))
 
     def mahalanobis2(self, x: np.ndarray) -> np.ndarray:
         """Squared Mahalanobis distance of inputs x (n, m) to each component's input part: (n, K)."""
@@ -142,14 +137,20 @@ class ConditionalGMM:
 
     def log_responsibilities(self, x: np.ndarray) -> np.ndarray:
         """Normalised log ϖ (n, K) for inputs x (n, m), by log-sum-exp (eq. 8)."""
-        return self._log_resp(self.mahalanobis2(x))
+        shifted = self._shifted_log_pdf(x)
+        return shifted - np.log(np.sum(np.exp(shifted), axis=1, keepdims=True))
 
-    def _log_resp(self, maha2: np.ndarray) -> np.ndarray:
-        log_p = self.log_norm - 0.5 * maha2
+    def responsibilities(self, x: np.ndarray) -> np.ndarray:
+        """ϖ (n, K) for inputs x (n, m) (eq. 8); the log-sum-exp's shift, without its log."""
+        resp = np.exp(self._shifted_log_pdf(x))
+        return resp / np.sum(resp, axis=1, keepdims=True)
+
+    def _shifted_log_pdf(self, x: np.ndarray) -> np.ndarray:
+        """log π_i N(x | ·) − its largest value per row (so the largest term is exp(0) = 1)."""
+        log_p = self.log_norm - 0.5 * self.mahalanobis2(x)
         top = np.max(log_p, axis=1, keepdims=True)
         with np.errstate(invalid="ignore"):
-            shifted = log_p - top
-        return shifted - np.log(np.sum(np.exp(shifted), axis=1, keepdims=True))
+            return log_p - top
 
     def component_means(self, x: np.ndarray) -> np.ndarray:
         """μ̂_i(x) = G_i x + c_i for inputs x (n, m): (n, K, p)."""
@@ -160,30 +161,81 @@ class ConditionalGMM:
         x = np.asarray(x, dtype=float)
         if x.ndim != 2 or x.shape[1] != self.m:
             raise ValueError(f"inputs must have shape (n, {self.m}); got shape {x.shape}")
-        resp = np.exp(self.log_responsibilities(x))
-        return self.moments_from(resp, self.component_means(x), covariance)
+        return self.moments_from(self.responsibilities(x), self.component_means(x), covariance)
 
     def moments_from(self, resp, comp_means, covariance: str = "total"):
         """Mixture moments from responsibilities (n, K) and component means (n, K, p)."""
-        mean = np.einsum("nk,nkp->np", resp, comp_means)
+        # matmul rather than einsum: a three-operand einsum is not BLAS, and this sum is most of
+        # the cost of tabulating E[r | t] when a model arrives (learner.time_reference.TimeTable).
+        n, k, p = comp_means.shape
+        mean = np.matmul(resp[:, None, :], comp_means)[:, 0]
+        flat_cov = self.cond_cov.reshape(k, p * p)
         if covariance == "total":
             dev = comp_means - mean[:, None, :]
-            cov = np.einsum("nk,kpq->npq", resp, self.cond_cov)
-            cov += np.einsum("nk,nkp,nkq->npq", resp, dev, dev)
+            cov = (resp @ flat_cov).reshape(n, p, p)
+            cov += np.matmul(np.swapaxes(dev * resp[:, :, None], 1, 2), dev)
         elif covariance == "weighted_squares_approximation":
-            cov = np.einsum("nk,kpq->npq", resp * resp, self.cond_cov)
+            cov = ((resp * resp) @ flat_cov).reshape(n, p, p)
         else:
             raise ValueError(f"covariance must be one of {MIXTURE_COVARIANCES}; got {covariance!r}")
         return mean, cov
 
 
+def condition(weights, means, covariances, outputs, inputs) -> ConditionalGMM:
+    """The GMM of dimensions ``outputs`` given dimensions ``inputs`` (both index sequences into D).
+
+    Dimensions in neither are marginalised; ``x``'s columns follow the order of ``inputs``, which
+    may be empty (then the result is the marginal of the outputs). Raises ValueError on an
+    invalid mixture, bad indices or an input block that is not positive definite.
+    """
+    w, mu, cov = _check_arrays(weights, means, covariances)
+    k, d = mu.shape
+    out, inp = _dimensions(outputs, inputs, d)
+    p, m = out.size, inp.size
+    s_rr, s_ri, s_ii = (cov[:, rows][:, :, cols] for rows, cols in ((out, out), (out, inp), (inp, inp)))
+    try:
+        chol = np.linalg.cholesky(s_ii)
+    except np.linalg.LinAlgError:
+        raise ValueError("an input block Σ^{in,in} is not positive definite") from None
+    eye = np.broadcast_to(np.eye(m), (k, m, m))
+    chol_inv = np.linalg.solve(chol, eye)
+    # G = Σ_ri Σ_ii⁻¹ via two triangular solves: Σ_ii⁻¹ = L⁻ᵀ L⁻¹.
+    gain = np.einsum("kpm,kjm,kjn->kpn", s_ri, chol_inv, chol_inv)
+    cond_cov = s_rr - np.einsum("kpm,kqm->kpq", gain, s_ri)
+    cond_cov = 0.5 * (cond_cov + np.swapaxes(cond_cov, 1, 2))
+    with np.errstate(divide="ignore"):
+        log_w = np.log(w)
+    log_det = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
+    mu_in = mu[:, inp]
+    return ConditionalGMM(
+        p=p,
+        m=m,
+        input_mean=mu_in.copy(),
+        log_norm=log_w - 0.5 * (m * _LOG_2PI + log_det),
+        whiten=chol_inv.reshape(k * m, m),
+        whiten_offset=np.einsum("kij,kj->ki", chol_inv, mu_in).reshape(k * m),
+        gain=gain,
+        offset=mu[:, out] - np.einsum("kpm,km->kp", gain, mu_in),
+        cond_cov=cond_cov,
+    )
+
+
+def _dimensions(outputs, inputs, d: int) -> tuple[np.ndarray, np.ndarray]:
+    """Output and input indices as int arrays: distinct, within 0..D−1, at least one output."""
+    out = np.asarray(list(outputs), dtype=int).reshape(-1)
+    inp = np.asarray(list(inputs), dtype=int).reshape(-1)
+    both = np.concatenate([out, inp])
+    if out.size == 0 or np.any(both < 0) or np.any(both >= d) or np.unique(both).size != both.size:
+        raise ValueError(f"outputs {out.tolist()} and inputs {inp.tolist()} must be distinct dimensions "
+                         f"of 0..{d - 1}, with at least one output")
+    return out, inp
+
+
 def marginal_force(weights, means, covariances, p: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean (p,) and total covariance (p, p) of r under the whole mixture, ignoring the inputs."""
     w, mu, cov = check_mixture(weights, means, covariances, p)
-    mean = w @ mu[:, :p]
-    dev = mu[:, :p] - mean
-    total = np.einsum("k,kpq->pq", w, cov[:, :p, :p]) + np.einsum("k,kp,kq->pq", w, dev, dev)
-    return mean, 0.5 * (total + total.T)
+    mean, total = condition(w, mu, cov, range(p), ()).moments(np.empty((1, 0)))
+    return mean[0], 0.5 * (total[0] + total[0].T)
 
 
 class AppendixSolution(NamedTuple):

@@ -139,8 +139,7 @@ class ForcePredictor:
         """W (F, 2K + K(1 + p + p²)): columns [maha² (K) | log π N (K) | per component block]."""
         k, p, m = cg.n_components, cg.p, cg.m
         scale = np.diag(self._s)
-        white = cg.whiten.reshape(k, m, m)
-        prec = np.einsum("kji,kjl->kil", white, white)  # Σ_in⁻¹ = L⁻ᵀ L⁻¹
+        prec = cg.input_precision
         delta = self._x0 - cg.input_mean
         maha = _poly_coeffs(
             scale @ prec @ scale,

@@ -18,31 +18,29 @@ import math
 
 import numpy as np
 
+from learner.gmr import condition
+
 __all__ = ["TimeReference", "TimeTable"]
 
 
 class TimeReference:
-    """E[r | t] and Cov[r | t] of a joint mixture ordered [r (p), h (q), t]; t clamped to its range."""
+    """E[r | t] and Cov[r | t] of a joint mixture ordered [r (p), h (q), t]; t clamped to its range.
+
+    The conditioning is :func:`learner.gmr.condition` with the time as the only input.
+    """
 
     def __init__(self, weights, means, covariances, p: int, time_range_s: tuple[float, float] | None = None):
-        w = np.asarray(weights, dtype=float)
         mu = np.asarray(means, dtype=float)
         cov = np.asarray(covariances, dtype=float)
-        k, d = mu.shape
-        if w.shape != (k,) or cov.shape != (k, d, d) or not 1 <= p <= d - 1:
-            raise ValueError(f"inconsistent mixture: weights {w.shape}, means {mu.shape}, covariances {cov.shape}, p={p}")
-        self.p = p
+        if mu.ndim != 2 or cov.shape != (mu.shape[0], mu.shape[1], mu.shape[1]) or not 1 <= p <= mu.shape[1] - 1:
+            raise ValueError(f"inconsistent mixture: means {mu.shape}, covariances {cov.shape}, p={p}")
         var_t = cov[:, -1, -1]
         if np.any(var_t <= 0) or not np.all(np.isfinite(cov)):
             raise ValueError("every component needs a positive, finite time variance")
-        self._mu_t = mu[:, -1]
-        self._inv_var_t = 1.0 / var_t
-        self._log_norm = np.log(w) - 0.5 * np.log(2 * math.pi * var_t)
-        cross = cov[:, :p, -1]  # (k, p) Σ_rt
-        self._gain = cross * self._inv_var_t[:, None]  # (k, p)
-        self._mu_r = mu[:, :p]
-        self._cond_cov = cov[:, :p, :p] - np.einsum("ka,kb->kab", cross, cross) * self._inv_var_t[:, None, None]
-        lo, hi = time_range_s if time_range_s is not None else (float(np.min(self._mu_t)), float(np.max(self._mu_t)))
+        self.p = p
+        self.conditional = condition(weights, mu, cov, range(p), (mu.shape[1] - 1,))
+        mu_t = mu[:, -1]
+        lo, hi = time_range_s if time_range_s is not None else (float(np.min(mu_t)), float(np.max(mu_t)))
         self.time_range_s = (float(lo), float(hi))
 
     @classmethod
@@ -53,32 +51,14 @@ class TimeReference:
 
     def predict_one(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Mean (p,) N and covariance (p, p) N² of the therapist's force at time t s."""
-        lo, hi = self.time_range_s
-        tc = lo if t < lo else (hi if t > hi else float(t))
-        dt = tc - self._mu_t
-        log_r = self._log_norm - 0.5 * dt * dt * self._inv_var_t
-        r = np.exp(log_r - log_r.max())
-        r /= r.sum()
-        means = self._mu_r + self._gain * dt[:, None]  # (k, p)
-        mean = r @ means
-        dev = means - mean
-        cov = np.tensordot(r, self._cond_cov, axes=1) + (dev.T * r) @ dev
-        return mean, cov
-
+        mean, cov = self.predict_batch(np.array([t], dtype=float))
+        return mean[0], cov[0]
 
     def predict_batch(self, t) -> tuple[np.ndarray, np.ndarray]:
         """Means (n, p) and covariances (n, p, p) at times (n,), vectorised (same maths)."""
         lo, hi = self.time_range_s
         tc = np.clip(np.asarray(t, dtype=float).reshape(-1), lo, hi)
-        dt = tc[:, None] - self._mu_t[None, :]  # (n, k)
-        log_r = self._log_norm[None, :] - 0.5 * dt * dt * self._inv_var_t[None, :]
-        r = np.exp(log_r - log_r.max(axis=1, keepdims=True))
-        r /= r.sum(axis=1, keepdims=True)
-        means = self._mu_r[None, :, :] + self._gain[None, :, :] * dt[:, :, None]  # (n, k, p)
-        mean = np.einsum("nk,nkp->np", r, means)
-        dev = means - mean[:, None, :]
-        cov = np.einsum("nk,kab->nab", r, self._cond_cov) + np.einsum("nk,nka,nkb->nab", r, dev, dev)
-        return mean, cov
+        return self.conditional.moments(tc[:, None])
 
 
 class TimeTable:

@@ -176,3 +176,32 @@ def test_invalid_mixtures_are_rejected():
     bad[0, 1:, 1:] = np.array([[1.0, 2.0], [2.0, 1.0]])
     with pytest.raises(ValueError, match="not positive definite"):
         ConditionalGMM.from_joint(weights, means, bad, 1)
+
+
+@pytest.mark.parametrize("outputs,inputs", [((1,), (0, 3)), ((0, 2), (4,)), ((3,), (2, 0)), ((0, 1), ())])
+def test_condition_on_any_subset_agrees_with_gmr_package(outputs, inputs):
+    """The one kernel: any outputs given any inputs (in their order), the rest marginalised."""
+    from learner.gmr import condition
+
+    rng = np.random.default_rng(len(inputs) + 7 * outputs[0])
+    weights, means, covs = random_mixture(4, 2, 2, rng)
+    keep = list(outputs) + list(inputs)
+    marginal = GMM(n_components=4, priors=weights, means=means[:, keep],
+                   covariances=covs[:, keep][:, :, keep])
+    cg = condition(weights, means, covs, outputs, inputs)
+    x = means[rng.integers(4, size=6)][:, list(inputs)] + 0.5 * rng.normal(size=(6, len(inputs)))
+    mean, cov = cg.moments(x)
+    for xi, m, c in zip(x, mean, cov):
+        ref = (marginal.condition(np.arange(len(outputs), len(keep)), xi).to_mvn() if inputs
+               else marginal.to_mvn())
+        np.testing.assert_allclose(m, ref.mean, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(c, ref.covariance, rtol=0, atol=1e-9)
+
+
+def test_condition_refuses_overlapping_or_missing_dimensions():
+    from learner.gmr import condition
+
+    weights, means, covs = random_mixture(2, 1, 1, np.random.default_rng(5))
+    for outputs, inputs in (((0,), (0, 1)), ((), (1,)), ((0,), (3,)), ((-1,), (1,))):
+        with pytest.raises(ValueError, match="distinct dimensions of 0..2"):
+            condition(weights, means, covs, outputs, inputs)
