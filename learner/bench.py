@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch", type=int, default=100_000, help="batch size (default 100000)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-fit", action="store_true", help="skip the fit timings")
+    parser.add_argument("--against", metavar="REV", default=None,
+                        help="also time the single-sample queries of git revision REV beside today's, "
+                             "in alternating blocks of the same run (ratios, not times, compare)")
 
 
 def random_mixture(k: int, p: int, q: int, rng: np.random.Generator):
@@ -84,6 +87,16 @@ def _single(args, rng) -> dict:
     return result
 
 
+def _against(args, rng) -> dict:
+    """Today's predictor beside REV's on the single-sample benchmark's mixture and queries."""
+    from learner.bench_revision import compare
+
+    k, p, q = 8, 2, 2
+    weights, means, covs = random_mixture(k, p, q, rng)
+    centres = means[rng.integers(k, size=500), p:] + 0.5 * rng.normal(size=(500, q + 1))
+    return compare(args.against, weights, means, covs, p, [(c[:q].copy(), float(c[q])) for c in centres])
+
+
 def _batch(args, rng) -> dict:
     from learner.impedance_model import ImpedanceModel
 
@@ -126,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
         "environment": {"python": platform.python_version(), "numpy": np.__version__,
                         "sklearn": sklearn.__version__, "machine": platform.machine()},
     }
+    if args.against:
+        report["against_revision"] = _against(args, np.random.default_rng(args.seed))
     if not args.skip_fit:
         report["fit"] = [
             _fit("door-size (synthetic door, K by held-out demonstrations 1..10)",
