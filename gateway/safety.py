@@ -354,35 +354,42 @@ class Safety:
         """Move the limited command toward ``target`` (norm-clipped) by at most rate·dt."""
         lim, limited = self.limits, self._limited
         flags = 0
-        want = [target[0], target[1], target[2]]
-        norm = math.hypot(want[0], want[1], want[2])
+        wx, wy, wz = target  # scalars, not 3-lists: this runs every cycle
+        norm = math.hypot(wx, wy, wz)
         if norm > lim.max_assist_n:
             k = lim.max_assist_n / norm  # 0 for an infinite norm: such a command asks for nothing
-            want = [want[0] * k, want[1] * k, want[2] * k]
+            wx, wy, wz = wx * k, wy * k, wz * k
             flags = _CLIPPED
-        delta = [want[0] - limited[0], want[1] - limited[1], want[2] - limited[2]]
-        size = math.hypot(delta[0], delta[1], delta[2])
+        lx, ly, lz = limited
+        dx, dy, dz = wx - lx, wy - ly, wz - lz
+        size = math.hypot(dx, dy, dz)
         step_max = lim.max_rate_n_per_s * dt
         if size > step_max:
             k = step_max / size
-            delta = [delta[0] * k, delta[1] * k, delta[2] * k]
+            dx, dy, dz = dx * k, dy * k, dz * k
             flags |= _RATE
-        for i in range(3):
-            limited[i] += delta[i]
+        limited[0], limited[1], limited[2] = lx + dx, ly + dy, lz + dz
         return flags
 
     def _headroom(self, task: list[float], assist: list[float]) -> int:
         """Shrink ``assist`` in place so task + assist is inside the per-axis and norm limits
         (the task force, already inside them, keeps its share)."""
         lim, flags = self.limits, 0
-        for i, fmax in enumerate(lim.max_force_n):
-            total = task[i] + assist[i]
-            if total > fmax:
-                assist[i], flags = fmax - task[i], _CLIPPED
-            elif total < -fmax:
-                assist[i], flags = -fmax - task[i], _CLIPPED
         tx, ty, tz = task
         ax, ay, az = assist
+        mx, my, mz = lim.max_force_n
+        if tx + ax > mx:
+            ax, flags = mx - tx, _CLIPPED
+        elif tx + ax < -mx:
+            ax, flags = -mx - tx, _CLIPPED
+        if ty + ay > my:
+            ay, flags = my - ty, _CLIPPED
+        elif ty + ay < -my:
+            ay, flags = -my - ty, _CLIPPED
+        if tz + az > mz:
+            az, flags = mz - tz, _CLIPPED
+        elif tz + az < -mz:
+            az, flags = -mz - tz, _CLIPPED
         # x * x: the correctly rounded square, without a call to pow per term
         t2 = tx * tx + ty * ty + tz * tz
         ta = tx * ax + ty * ay + tz * az
@@ -392,6 +399,7 @@ class Safety:
             # the largest s in [0, 1] with |task + s·assist| = max_force_norm_n (|task| <= it)
             s = (-ta + math.sqrt(max(0.0, ta * ta - a2 * (t2 - f2)))) / a2
             s = min(1.0, max(0.0, s * (1.0 - 1e-12)))
-            assist[0], assist[1], assist[2] = assist[0] * s, assist[1] * s, assist[2] * s
+            ax, ay, az = ax * s, ay * s, az * s
             flags = _CLIPPED
+        assist[0], assist[1], assist[2] = ax, ay, az
         return flags

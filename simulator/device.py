@@ -107,9 +107,9 @@ class SimulatedHD2:
 
     def _couple(self) -> None:
         p = self.physics
-        d = p.data
+        t, position, velocity = p.joint_state()
         if self.hand is None:
-            p.set_hand_force(self._zero, tuple(d.qpos.tolist()))
+            p.set_hand_force(self._zero, tuple(position))
             return
-        force, a_h = self.hand.coupling_xyz(d.time, d.qpos.tolist(), d.qvel.tolist())
+        force, a_h = self.hand.coupling_xyz(t, position, velocity)
         p.set_hand_force(force, a_h)

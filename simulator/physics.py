@@ -75,6 +75,9 @@ class HapticPhysics:
         d = self.data  # MjData's arrays are stable views of its buffer (reset does not reallocate)
         self._snapshot_views = (d.qpos, d.qvel, d.qacc, d.sensordata[self._sensor_slice], d.actuator_force)
         self._ctrl = d.ctrl
+        # Held, not looked up each step: MjData's array properties build a new view per access
+        # (~5x the cost of a held one).
+        self._qpos, self._qvel = d.qpos, d.qvel
         self.reset()
         rot = self.data.site_xmat[self._site].reshape(3, 3).copy()
         if not np.allclose(rot, np.eye(3)):
@@ -118,7 +121,7 @@ class HapticPhysics:
         m, d = self.model, self.data
         mujoco.mj_forwardSkip(m, d, self._skip_stage, 1)  # sensors: the snapshot has them
         mujoco.mj_Euler(m, d)
-        x, y, z = d.qpos.tolist()
+        x, y, z = self._qpos.tolist()
         lo, hi = self._lo, self._hi
         # Comparisons with NaN are False, so one test catches divergence and NaN alike.
         if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]):
@@ -149,6 +152,10 @@ class HapticPhysics:
             buf[9:12] = self._site_rotation @ buf[9:12]
         buf[9:12] *= -1.0
         return buf
+
+    def joint_state(self) -> tuple[float, list[float], list[float]]:
+        """(time s, position (3,) m, velocity (3,) m/s) as Python floats (the 1 kHz path)."""
+        return self.data.time, self._qpos.tolist(), self._qvel.tolist()
 
     def snapshot_values(self) -> list[float]:
         """The 15 numbers of :meth:`snapshot`, in its order, as Python floats (the 1 kHz read).
