@@ -1,29 +1,31 @@
-"""The 1 kHz gateway loop (pure: no zenoh, no wall clock — clocks and outputs are injected).
+"""One cycle of the 1 kHz gateway loop (pure: no zenoh, no wall clock — clocks and outputs are injected).
 
-* :class:`DeadlineSchedule` — absolute deadlines (``next += period``; never ``sleep(period)``),
-  late cycles (start > deadline + tolerance), resynchronisation after a long stall.
-* :class:`CycleStats` — rate, period jitter and worst lateness over a status window.
-* :class:`CommandSlot` — latest-wins mailbox written by the zenoh callback (``indirect=False``:
-  it only stores the decoded command) and read, without blocking, by the loop.
-* :class:`GatewayCore` — one cycle: read device, render the task, take the latest command,
-  safety, apply, publish the state, record the trial row, end the trial on success/timeout.
+:class:`GatewayCore` — one cycle: read device, render the task, take the latest command,
+safety, apply, publish the state, record the trial row, end the trial on success/timeout. The
+schedule that runs it (``DeadlineSchedule``, ``CycleStats``, ``run_loop``, ``run_guarded``) is in
+:mod:`gateway.schedule`, the command mailbox (``CommandSlot``) in :mod:`gateway.commands`; both
+are re-exported here.
 """
 
 from __future__ import annotations
 
 import math
 import queue
-import threading
 import time
 from dataclasses import asdict, is_dataclass
 from typing import Any, Callable
 
+from gateway.commands import CommandSlot
 from gateway.errors import DeviceFault, TrialError
 from gateway.safety import Safety
+from gateway.schedule import CycleStats, DeadlineSchedule, run_guarded, run_loop
 from gateway.trials import TrialBook, TrialParams, assist_measures
 from wire.flags import StateFlags
 from wire.messages import FaultEvent, ForceCommand, SessionEvent
 from wire.state_batch import MAX_ROWS, ROW, encode_batch
+
+__all__ = ["GatewayCore", "REFUSALS", "CommandSlot", "CycleStats", "DeadlineSchedule", "run_guarded",
+           "run_loop"]
 
 _ROW_SIZE = ROW.size
 _pack_row = ROW.pack_into
@@ -41,156 +43,6 @@ _WATCHED = (
     ("force_limit", int(StateFlags.FORCE_CLIPPED)),
     ("rate_limit", int(StateFlags.RATE_LIMITED)),
 )
-
-
-class DeadlineSchedule:
-    """Absolute-deadline scheduling of a periodic loop (times in s, any monotonic clock)."""
-
-    def __init__(self, period_s: float, start_s: float, late_tolerance_s: float = 0.0005,
-                 max_behind_s: float = 0.005) -> None:  # fmt: skip
-        if not period_s > 0:
-            raise ValueError(f"period_s={period_s} must be > 0")
-        self.period_s = period_s
-        self.next_s = start_s
-        self.late_tolerance_s = late_tolerance_s
-        self.max_behind_s = max_behind_s
-        self.late_cycles = 0
-        self.skipped_cycles = 0
-
-    def wait_s(self, now_s: float) -> float:
-        """Seconds until the next deadline (<= 0: due now)."""
-        return self.next_s - now_s
-
-    def begin(self, now_s: float) -> float:
-        """Start the due cycle at ``now_s``; returns its lateness (s) and advances the deadline."""
-        lateness = now_s - self.next_s
-        if lateness > self.late_tolerance_s:
-            self.late_cycles += 1
-        self.next_s += self.period_s
-        if now_s - self.next_s > self.max_behind_s:
-            # A stall: do not fire a burst of catch-up cycles (the assist could not answer them,
-            # its commands would go stale and trip the watchdog); resynchronise. Bursts are
-            # bounded to max_behind_s (5 cycles at 1 kHz); skipped deadlines are counted.
-            missed = int((now_s - self.next_s) / self.period_s)
-            self.skipped_cycles += missed
-            self.next_s += missed * self.period_s
-        return lateness
-
-
-class CycleStats:
-    """Rate, period jitter (std) and worst lateness over a window; ``window()`` resets it."""
-
-    def __init__(self) -> None:
-        self.cycles = 0
-        self._reset(None)
-
-    def _reset(self, now_s: float | None) -> None:
-        self._n = 0
-        self._sum = 0.0
-        self._sumsq = 0.0
-        self._max_late = 0.0
-        self._window_start = now_s
-        self._last_start: float | None = None if now_s is None else self._last_start
-
-    def record(self, start_s: float, lateness_s: float) -> None:
-        """One cycle started at ``start_s`` with ``lateness_s``."""
-        self.cycles += 1
-        if self._window_start is None:
-            self._window_start = start_s
-        if self._last_start is not None:
-            period = start_s - self._last_start
-            self._n += 1
-            self._sum += period
-            self._sumsq += period * period
-        self._last_start = start_s
-        if lateness_s > self._max_late:
-            self._max_late = lateness_s
-
-    def window(self, now_s: float) -> dict[str, float]:
-        """Figures since the previous call: rate_hz, period_jitter_us, max_lateness_us."""
-        span = now_s - (self._window_start if self._window_start is not None else now_s)
-        n = self._n
-        mean = self._sum / n if n else 0.0
-        var = max(0.0, self._sumsq / n - mean * mean) if n else 0.0
-        figures = {
-            "loop_rate_hz": n / span if span > 0 else 0.0,
-            "period_jitter_us": math.sqrt(var) * 1e6,
-            "max_lateness_us": self._max_late * 1e6,
-        }
-        self._reset(now_s)
-        return figures
-
-
-class CommandSlot:
-    """Latest-wins mailbox for ForceCommands: the zenoh callback offers, the loop takes.
-
-    One sender is *active* at a time (``ForceCommand.sender``, random per assist instance):
-    its commands pass in ``seq`` order. Another sender's newest command waits in ``candidate``
-    and is adopted only once the active sender has been silent for ``takeover_s`` of the
-    gateway's clock — far longer than the watchdog's 20 ms, so by then the assist is already
-    zero and a restarted assist takes over smoothly, while a second publisher can never
-    interleave with a live one (who may publish at all is the router's ACL's business).
-    """
-
-    __slots__ = ("latest", "candidate", "active_sender", "takeover_s", "generation", "taken",
-                 "received", "superseded", "out_of_order", "foreign", "_active_seen_s",
-                 "_lock")  # fmt: skip
-
-    def __init__(self, takeover_s: float = 0.5) -> None:
-        self.latest: ForceCommand | None = None
-        self.candidate: ForceCommand | None = None
-        self.active_sender: int | None = None
-        self.takeover_s = takeover_s
-        self.generation = 0
-        self.taken = 0
-        self.received = 0
-        self.superseded = 0
-        self.out_of_order = 0
-        self.foreign = 0
-        self._active_seen_s: float | None = None
-        self._lock = threading.Lock()
-
-    def offer(self, cmd: ForceCommand) -> None:
-        """Store ``cmd`` (zenoh thread): newest of the active sender, or a candidate."""
-        with self._lock:
-            if self.active_sender is None:
-                self.active_sender = cmd.sender
-            if cmd.sender != self.active_sender:
-                self.foreign += 1
-                self.candidate = cmd
-                return
-            held = self.latest
-            if held is not None and cmd.seq <= held.seq:
-                self.out_of_order += 1
-                return
-            if self.generation != self.taken:
-                self.superseded += 1
-            self.received += 1
-            self.latest = cmd
-            self.generation += 1
-
-    def take(self, now_s: float) -> ForceCommand | None:
-        """The newest command not yet taken at gateway time ``now_s``, or None (loop thread);
-        a waiting candidate's sender takes over once the active one is silent long enough."""
-        # Most cycles have nothing new: peek without the lock. Under the GIL each attribute
-        # read is atomic, and offer() bumps ``generation`` only after storing the command, so
-        # a command missed here is taken by the next cycle's peek, never half-seen.
-        if self.generation == self.taken and self.candidate is None:
-            return None
-        with self._lock:
-            if self.generation != self.taken:
-                self.taken = self.generation
-                self._active_seen_s = now_s
-                return self.latest
-            cand, seen = self.candidate, self._active_seen_s
-            if cand is None or (seen is not None and now_s - seen <= self.takeover_s):
-                return None
-            self.active_sender, self.latest, self.candidate = cand.sender, cand, None
-            self.received += 1
-            self.generation += 1
-            self.taken = self.generation
-            self._active_seen_s = now_s
-            return cand
 
 
 #: Why the loop refused a command (``GatewayCore.refused`` counts them by reason).
@@ -584,31 +436,3 @@ def _plain(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
-
-
-def run_loop(core: GatewayCore, schedule: DeadlineSchedule, stats: CycleStats,
-             should_stop: Callable[[], bool], clock: Callable[[], float] = time.perf_counter,
-             sleep: Callable[[float], Any] = time.sleep) -> None:  # fmt: skip
-    """Run ``core.cycle`` on ``schedule``'s absolute deadlines until ``should_stop()``."""
-    while not should_stop():
-        wait = schedule.wait_s(clock())
-        if wait > 0:
-            sleep(wait)
-        start = clock()
-        lateness = schedule.begin(start)
-        stats.record(start, lateness)
-        core.cycle(start, late=lateness > schedule.late_tolerance_s)
-
-
-def run_guarded(core: GatewayCore, schedule: DeadlineSchedule, stats: CycleStats,
-                should_stop: Callable[[], bool], clock: Callable[[], float] = time.perf_counter,
-                sleep: Callable[[float], Any] = time.sleep) -> None:  # fmt: skip
-    """:func:`run_loop`, and whatever ends it — a stop, or an exception that would otherwise
-    leave the device holding its last force — the force is zeroed and sent; an exception then
-    propagates, so the process exits non-zero and its supervisor restarts it."""
-    try:
-        run_loop(core, schedule, stats, should_stop, clock, sleep)
-    except BaseException:
-        core.zero_force()
-        raise
-    core.zero_force()

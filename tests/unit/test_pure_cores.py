@@ -20,7 +20,7 @@ HEAVY = frozenset({"zenoh", "fastapi", "uvicorn", "sqlite3", "mujoco", "sklearn"
 ESTIMATOR_ONLY = frozenset({"sklearn"})
 
 CORES = [
-    "gateway.safety", "gateway.loop", "gateway.trials",
+    "gateway.safety", "gateway.loop", "gateway.schedule", "gateway.commands", "gateway.trials",
     "assist.controller", "assist.arrival_delay", "assist.adaptive_pid", "assist.model_intake", "assist.performance",
     "learner.gmr", "learner.gmr_query", "learner.time_reference", "learner.interaction",
     "learner.demonstration", "learner.serialization", "learner.model_package",
