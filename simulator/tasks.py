@@ -239,12 +239,13 @@ class CakeTask(Task):
         )
 
 
-class DoorCompletion:
-    """Is a door trial completed yet? ``update`` takes the trial's next samples, time (n,) s and
-    position (n, 3) m, in order, and returns ``DoorTask.evaluate(...).completed`` over all
-    samples so far (opened to the target within the time limit of the first sample)."""
+class _Completion:
+    """What both trackers share: ``update`` takes the trial's next samples, time (n,) s and
+    position (n, 3) m, in order, and returns whether the task is completed by them or earlier;
+    a subclass's ``_done(elapsed_s, position_m)`` judges a chunk, ``elapsed_s`` counted from the
+    trial's first sample (as ``evaluate`` counts from ``time_s[0]``)."""
 
-    def __init__(self, task: DoorTask) -> None:
+    def __init__(self, task) -> None:
         self._task = task
         self._t0: float | None = None
         self.completed = False
@@ -255,31 +256,35 @@ class DoorCompletion:
             return self.completed
         if self._t0 is None:
             self._t0 = float(t[0])
-        k = self._task
-        in_time = (t - self._t0) <= k.time_limit_s + 1e-9
-        self.completed = bool(np.any((np.asarray(position_m)[:, 0] >= k.target_opening_m) & in_time))
+        self.completed = self._done(t - self._t0, np.asarray(position_m, dtype=float))
         return self.completed
 
+    def _done(self, elapsed_s: np.ndarray, position_m: np.ndarray) -> bool:
+        raise NotImplementedError
 
-class CakeCompletion:
-    """Is a cake trial completed yet? ``update`` as :class:`DoorCompletion`'s, the verdict of
-    ``CakeTask.evaluate(...).completed``: what it needs of the samples before (the first
-    sample, whether the knife has reached depth, the largest path error since) is carried."""
+
+class DoorCompletion(_Completion):
+    """Is a door trial completed yet? The verdict of ``DoorTask.evaluate(...).completed`` over
+    the samples so far: opened to the target within the time limit."""
+
+    def _done(self, elapsed_s: np.ndarray, position_m: np.ndarray) -> bool:
+        k = self._task
+        in_time = elapsed_s <= k.time_limit_s + 1e-9
+        return bool(np.any((position_m[:, 0] >= k.target_opening_m) & in_time))
+
+
+class CakeCompletion(_Completion):
+    """Is a cake trial completed yet? The verdict of ``CakeTask.evaluate(...).completed`` over
+    the samples so far; what it needs of the samples before (whether the knife has reached
+    depth, the largest path error since) is carried."""
 
     def __init__(self, task: CakeTask) -> None:
-        self._task = task
-        self._t0: float | None = None
+        super().__init__(task)
         self._cutting_started = False
         self._max_path_error_m = 0.0
-        self.completed = False
 
-    def update(self, time_s, position_m) -> bool:
-        t = np.asarray(time_s, dtype=float)
-        if self.completed or t.size == 0:
-            return self.completed
-        if self._t0 is None:
-            self._t0 = float(t[0])
-        k, pos = self._task, np.asarray(position_m, dtype=float)
+    def _done(self, elapsed_s: np.ndarray, position_m: np.ndarray) -> bool:
+        k, pos = self._task, position_m
         cutting = (k.surface_height_m - pos[:, 2]) >= k.target_depth_m - k.depth_tolerance_m
         first = 0
         if not self._cutting_started:
@@ -292,11 +297,10 @@ class CakeCompletion:
         radial_error = np.abs(np.hypot(x, y) - k.arc_radius_m)
         running_error = np.maximum.accumulate(np.maximum(radial_error, self._max_path_error_m))
         self._max_path_error_m = float(running_error[-1])
-        done = (cutting[first:] & ((t[first:] - self._t0) <= k.time_limit_s + 1e-9)
+        done = (cutting[first:] & (elapsed_s[first:] <= k.time_limit_s + 1e-9)
                 & (np.arctan2(y, x) >= k.arc_angle_rad - k.angle_tolerance_rad)
                 & (running_error <= k.path_tolerance_m))  # fmt: skip
-        self.completed = bool(np.any(done))
-        return self.completed
+        return bool(np.any(done))
 
 
 TASKS: dict[str, type[Task]] = {"door": DoorTask, "cake": CakeTask}  # every catalogue task's physics
