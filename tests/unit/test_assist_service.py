@@ -152,10 +152,17 @@ class Driver:
         return [decode(p, ForceCommand) for p in self.commands_pub.payloads[first:]]
 
 
+# These tests drive the service synchronously and count its answers; a state is stamped the
+# moment before it is handed over, so only the test thread being descheduled (a loaded host)
+# can make one "late". Lateness is the business of tests/unit/test_arrival_delay.py: here it is
+# switched off, or a busy machine skips a state and a count comes out one short (seen: 49 of 50).
+NEVER_LATE = AssistServiceSettings(max_state_delay_s=3600.0)
+
+
 @pytest.fixture
 def assist():
     session = FakeSession()
-    service = AssistService(session, KEYS)
+    service = AssistService(session, KEYS, NEVER_LATE)
     try:
         yield Driver(service, session), service
     finally:
@@ -282,11 +289,11 @@ def test_one_command_answers_each_message_of_several_samples_with_its_last(assis
 
 
 def test_each_instance_draws_its_own_sender_and_holds_commands_as_configured():
-    services = [AssistService(FakeSession(), KEYS, AssistServiceSettings(command_hold_s=0.02)) for _ in range(3)]
+    services = [AssistService(FakeSession(), KEYS, AssistServiceSettings(command_hold_s=0.02, max_state_delay_s=3600.0)) for _ in range(3)]
     try:
         assert len({s.sender for s in services}) == 3
         session = FakeSession()
-        service = AssistService(session, KEYS, AssistServiceSettings(command_hold_s=0.02))
+        service = AssistService(session, KEYS, AssistServiceSettings(command_hold_s=0.02, max_state_delay_s=3600.0))
         services.append(service)
         drive = Driver(service, session)
         drive.start(1, "door")
@@ -422,7 +429,7 @@ def signed_assist():
 
     learner_key = Ed25519PrivateKey.generate()
     session = ModelServingSession()
-    service = AssistService(session, KEYS, verifier=ModelVerifier([learner_key.public_key()]))
+    service = AssistService(session, KEYS, NEVER_LATE, verifier=ModelVerifier([learner_key.public_key()]))
 
     def serve(pkg, version: int, key=learner_key, body: bytes | None = None) -> ModelAnnouncement:
         model_id = pkg.version_id
