@@ -11,7 +11,7 @@ from typing import Mapping
 from rehab.lifecycle import stop_event
 from wire.keys import Keys
 from wire.errors import InvalidSettingsError
-from wire.network import NetworkSettings, add_network_arguments
+from wire.network import NetworkSettings, add_network_arguments, assist_link_settings
 
 
 #: Variables that override this job's own flags (a settings file's value yields to them).
@@ -26,6 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model-verify-key", action="append", default=None, metavar="PEM",
                         help="the learner's model-signing public key (model-signing.pub); repeatable, for a "
                              "key rotation (env REHAB_MODEL_VERIFY_KEY, comma-separated). Required with TLS")
+    parser.add_argument("--gateway-connect", action="append", default=None, metavar="ENDPOINT",
+                        help="take the state from, and send commands to, the gateway's own listener at "
+                             "ENDPOINT (its --assist-listen) instead of through the router; everything "
+                             "else still goes through the router")
     parser.add_argument("--log-level", default="INFO")
     add_network_arguments(parser)
 
@@ -55,6 +59,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         network = NetworkSettings.from_args(args).require_secure()
         verifier = model_verifier(args, network)
+        link = (None, None)
+        if args.gateway_connect:
+            link = assist_link_settings(network, tuple(ep.strip() for item in args.gateway_connect
+                                                       for ep in item.split(",") if ep.strip()))  # fmt: skip
     except InvalidSettingsError as exc:
         print(f"rehab assist: {exc}", file=sys.stderr)
         return 2
@@ -65,11 +73,21 @@ def run(args: argparse.Namespace) -> int:
         pid = replace(pid, adaptive=False)
     keys = Keys(network.prefix, args.device_id)
     stop = stop_event()
-    with network.open_session() as session:
-        service = AssistService(session, keys, AssistServiceSettings(pid=pid), verifier=verifier)
-        logging.info("assisting %s (prefix %s); %s", args.device_id, network.prefix, verifier.description)
+    with network.open_session() as session, _maybe_open(*link) as link_session:
+        service = AssistService(session, keys, AssistServiceSettings(pid=pid), verifier=verifier,
+                                link_session=link_session)  # fmt: skip
+        logging.info("assisting %s (prefix %s, state %s); %s", args.device_id, network.prefix,
+                     f"direct from {','.join(link[0].connect)}" if link[0] else "through the router",
+                     verifier.description)  # fmt: skip
         try:
             stop.wait()
         finally:
             service.close()
     return 0
+
+
+def _maybe_open(settings: NetworkSettings | None, extra: dict | None):
+    """The direct link's session, or a context that yields None."""
+    from contextlib import nullcontext
+
+    return nullcontext() if settings is None else settings.open_session(extra)

@@ -89,9 +89,13 @@ class AssistService:
     """Closes the loop for one device; ``close()`` to stop (commands stop, the watchdog acts)."""
 
     def __init__(self, session, keys: Keys, settings: AssistServiceSettings | None = None,
-                 instance: str | None = None, verifier: ModelVerifier | None = None):
+                 instance: str | None = None, verifier: ModelVerifier | None = None,
+                 link_session=None):  # fmt: skip
         """``verifier`` decides which signed models are used (``assist.model_intake.verifier_for``;
-        None: unverified, for tests that hand models in directly)."""
+        None: unverified, for tests that hand models in directly). ``link_session``: a session
+        connected straight to the gateway's listener (``wire.network.assist_link_settings``);
+        the state subscriber and the command publisher are declared on it, everything else on
+        ``session`` (through the router)."""
         self.session, self.keys = session, keys
         self.settings = settings or AssistServiceSettings()
         self.verifier = verifier or ModelVerifier.unverified()
@@ -133,7 +137,8 @@ class AssistService:
         self._fetches: queue.Queue = queue.Queue()
         self._stop = threading.Event()
 
-        self._cmd_pub = session.declare_publisher(keys.command, **qos.COMMAND.kwargs())
+        loop_session = session if link_session is None else link_session
+        self._cmd_pub = loop_session.declare_publisher(keys.command, **qos.COMMAND.kwargs())
         self._status_pub = session.declare_publisher(keys.assist_status, **qos.STATUS.kwargs())
         self._perf_pub = session.declare_publisher(f"{keys.assist_status}/performance", **qos.SESSION.kwargs())
         self._declared = [
@@ -151,7 +156,7 @@ class AssistService:
             worker.start()
         self._request_current_models()
         # Declared last: the loop starts only once everything it relies on exists.
-        self._declared.append(session.declare_subscriber(
+        self._declared.append(loop_session.declare_subscriber(
             keys.state, zenoh.handlers.Callback(self._on_state, indirect=False)))
 
     # -- hot path ----------------------------------------------------------------------------

@@ -16,7 +16,7 @@ import sys
 from rehab.lifecycle import stop_event
 from wire.errors import InvalidIdError, InvalidSettingsError
 from wire.keys import Keys, validate_id
-from wire.network import NetworkSettings, add_network_arguments
+from wire.network import NetworkSettings, add_network_arguments, gateway_link_settings
 
 log = logging.getLogger("rehab.gateway")
 
@@ -43,6 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--udp-listen", default="127.0.0.1:18001", help="udp: local host:port")
     parser.add_argument("--udp-peer", default="127.0.0.1:18002", help="udp: device host:port")
     parser.add_argument("--fake-peer", action="store_true", help="udp: run the device emulator")
+    parser.add_argument("--assist-listen", action="append", default=None, metavar="ENDPOINT",
+                        help="listen on ENDPOINT (tls/host:port) for this device's assist: state and "
+                             "commands skip the router (mTLS + the gateway's own access control; "
+                             "the assist's --gateway-connect)")
     add_network_arguments(parser)
 
 
@@ -105,6 +109,15 @@ def build_core_factory(args: argparse.Namespace, extra_stop: list):
     return factory
 
 
+def session_settings(settings: NetworkSettings, args: argparse.Namespace) -> tuple[NetworkSettings, dict]:
+    """The session's settings and extra zenoh entries: as given, or with ``--assist-listen``
+    the direct link's (:func:`wire.network.gateway_link_settings`)."""
+    if not args.assist_listen:
+        return settings, {}
+    listen = tuple(ep.strip() for item in args.assist_listen for ep in item.split(",") if ep.strip())
+    return gateway_link_settings(settings, listen, args.device_id)
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``rehab gateway``."""
     import zenoh
@@ -114,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = NetworkSettings.from_args(args).require_secure()
         validate_id(args.device_id, "device_id")
+        settings, extra = session_settings(settings, args)
         keys = Keys(settings.prefix, args.device_id)
         cleanups: list = []
         factory = build_core_factory(args, cleanups)
@@ -121,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"rehab gateway: {exc}", file=sys.stderr)
         return 2
     stop = stop_event()
-    with zenoh.open(settings.to_zenoh_config()) as session:
+    with zenoh.open(settings.to_zenoh_config(extra)) as session:
         service = GatewayService(session, keys, factory, status_period_s=args.status_period_s,
                                  rate_hz=args.rate_hz)  # fmt: skip
         print(f"gateway {keys.device_id} running ({args.device}) on {keys.state}", flush=True)

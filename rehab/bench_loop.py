@@ -1,13 +1,16 @@
 """``rehab bench loop``: the state→command round trip over Zenoh beside a plain-socket floor.
 
     rehab bench loop [--seconds 20] [--pairs 1,2,4] [--stream-rate-hz 250,1000] [--bus tls,tcp]
+                     [--link router,p2p]
 
 For each stream rate (250: the default multi-rate loop, 4 samples a message; 1000: the
 per-sample round trip) and each pair count N, runs with the same process layout:
 
 * **zenoh**, once per ``--bus``: ``tls`` is the clinic's path (a throwaway CA, mTLS on every
   link, the router's access control), ``tcp`` plain TCP (``REHAB_INSECURE``); the report gives
-  ``tls_vs_tcp`` ratios, the cost of securing the bus measured in the same run. A router, N
+  ``tls_vs_tcp`` ratios, the cost of securing the bus measured in the same run; ``--link p2p``
+  adds ``tls-p2p``, state and commands on the gateway's own mTLS + ACL listener for its assist
+  (the router carries the rest), and ``p2p_vs_router`` ratios. A router, N
   gateways and N assists, each its own process. The gateways are the
   real ``gateway`` code (GatewayService + GatewayCore + the MuJoCo stand-in, 1 kHz on absolute
   deadlines) started as ``bench loop --role gateway``, which only adds a timestamp when each
@@ -23,7 +26,8 @@ Both measure over ``--seconds`` after a warm-up. Printed as JSON: p50/p99/p99.9 
 trip (µs, over answered messages, also in stream periods), the share answered within 1 ms and
 within one and two stream periods (unanswered count as late), ratios against the socket floor,
 the CPU each process used (per 1 kHz cycle, and per pair in cores: gateway + assist + its share
-of the router), and from the gateway's own record over the window its watchdog trips and the
+of the router) and by thread kind (``threads_us_per_cycle``: the loop, zenoh's rx/tx pools,
+Python workers), and from the gateway's own record over the window its watchdog trips and the
 assist dropouts (``gateway.trials.assist_measures``). Nothing is asserted: the host may be
 shared, so read the ratios, not the absolute times. Every wait has a timeout; it stops by itself.
 """
@@ -58,6 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="state message rates to compare, comma-separated (default 250,1000)")
     parser.add_argument("--bus", default="tls,tcp",
                         help="zenoh transports to compare: tls (mTLS + ACL), tcp (plain); default both")
+    parser.add_argument("--link", default="router",
+                        help="paths of state and command to compare: router (through it), p2p (the "
+                             "gateway's own listener, --assist-listen/--gateway-connect; tls only); "
+                             "default router")
     parser.add_argument("--warmup-s", type=float, default=2.0, help="warm-up before each window (default 2)")
     parser.add_argument("--keep-logs", action="store_true", help="keep the run directory and print its path")
     # Internal: the roles the orchestrator starts as processes.
@@ -66,9 +74,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device-id", default="bench-1", help=hidden)
     parser.add_argument("--connect", default=None, help=hidden)
     parser.add_argument("--out", default=None, help=hidden)
+    parser.add_argument("--link-endpoint", default=None, help=hidden)
 
 
 # -- measurement shared by both kinds of device ----------------------------------------------
+def thread_cpu(pid: int) -> dict[str, float]:
+    """CPU seconds used so far by the threads of ``pid``, by kind: ``main`` (the process's first
+    thread: the gateway's 1 kHz loop), ``python`` (other Python threads: workers, the default
+    callback handlers), and zenoh's runtime pools by name (``rx``: receiving, where an
+    ``indirect=False`` callback runs; ``tx``, ``acc``, ``net``, ``app``); Linux ``/proc``."""
+    out: dict[str, float] = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat", "rb") as fh:
+                stat = fh.read().decode(errors="replace")
+        except OSError:  # the thread ended meanwhile
+            continue
+        name = stat[stat.index("(") + 1:stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2:].split()
+        kind = "main" if tid == str(pid) else name.rstrip("0123456789").rstrip("-") or name
+        if kind.startswith("python"):
+            kind = "python"
+        out[kind] = out.get(kind, 0.0) + (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return out
+
+
+def _threads_delta(before: dict[str, float], after: dict[str, float], cycles: float) -> dict[str, float]:
+    """µs per 1 kHz cycle of each thread kind between two :func:`thread_cpu` readings."""
+    return {k: round((after[k] - before.get(k, 0.0)) / max(cycles, 1e-9) * 1e6, 1)
+            for k in sorted(after) if after[k] - before.get(k, 0.0) > 0}  # fmt: skip
+
+
+
 class RoundTrips:
     """Publish and first-answer times (perf_counter_ns) indexed by state sequence number."""
 
@@ -99,14 +140,16 @@ def _window(out: Path, seq_now, warmup_s: float, seconds: float, rt: RoundTrips,
     with ``safety(first, last)`` the gateway's trips and dropouts over the window too)."""
     time.sleep(warmup_s)
     first, cpu0, t0 = seq_now(), cpu_seconds(os.getpid()), time.monotonic()
+    threads0 = thread_cpu(os.getpid())
     out.with_suffix(".started").write_text(str(time.time()))
     time.sleep(seconds)
     last, cpu1, elapsed = seq_now(), cpu_seconds(os.getpid()), time.monotonic() - t0
+    threads = _threads_delta(threads0, thread_cpu(os.getpid()), last - first)
     time.sleep(0.1)  # let the answers to the last states arrive
     lat, sent = rt.latencies_us(first, last)
     np.save(out.with_suffix(".npy"), lat)
     result = {"cycles": last - first, "sent": sent, "answered": int(lat.size), "elapsed_s": elapsed,
-              "cpu_s": cpu1 - cpu0}  # fmt: skip
+              "cpu_s": cpu1 - cpu0, "threads_us_per_cycle": threads}  # fmt: skip
     if safety is not None:
         result.update(safety(first, last))
     out.write_text(json.dumps(result))
@@ -124,8 +167,9 @@ def _run_gateway(args: argparse.Namespace) -> int:
 
     parser = argparse.ArgumentParser()
     gateway_main.add_arguments(parser)
+    link = ["--assist-listen", args.link_endpoint] if args.link_endpoint else []
     gargs = parser.parse_args(["--device", "sim", "--device-id", args.device_id, "--connect", args.connect,
-                               "--stream-rate-hz", str(args.stream_rate_hz)])  # fmt: skip
+                               "--stream-rate-hz", str(args.stream_rate_hz), *link])  # fmt: skip
     rt = RoundTrips(int((args.warmup_s + args.seconds + 90) * RATE_HZ))
     box: list = []
 
@@ -150,8 +194,8 @@ def _run_gateway(args: argparse.Namespace) -> int:
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    settings = NetworkSettings.from_args(gargs).require_secure()
-    with settings.open_session() as session:
+    settings, extra = gateway_main.session_settings(NetworkSettings.from_args(gargs).require_secure(), gargs)
+    with settings.open_session(extra) as session:
         service = GatewayService(session, Keys(settings.prefix, args.device_id), factory)
         driver = threading.Thread(target=_drive_gateway, args=(service.core, args, rt, stop), daemon=True)
         driver.start()
@@ -347,20 +391,25 @@ def _model_server(session, signing_key=None):
     ]
 
 
-def _measure(group: ProcessGroup, procs: dict[str, list], outs: list[Path], timeout_s: float) -> dict:
+def _measure(group: ProcessGroup, procs: dict[str, list], outs: list[Path], timeout_s: float,
+             device_role: str) -> dict:  # fmt: skip
     """Wait for every device's window; CPU of the other processes over the same window."""
     wait_until(lambda: all(o.with_suffix(".started").exists() for o in outs), 120, "every window to start",
                poll_s=0.05, check=group.check)  # fmt: skip
     cpu0 = {name: [cpu_seconds(p.popen.pid) for p in ps] for name, ps in procs.items()}
+    threads0 = {name: [thread_cpu(p.popen.pid) for p in ps] for name, ps in procs.items()}
     t0 = time.monotonic()
     # The first window to end closes the CPU window of the shared processes (all still busy).
     wait_until(lambda: any(o.exists() for o in outs), timeout_s, "a window to end", poll_s=0.02)
     cpu = {name: [cpu_seconds(p.popen.pid) - c for p, c in zip(ps, cpu0[name])] for name, ps in procs.items()}
     elapsed = time.monotonic() - t0
+    threads = {name: [_threads_delta(b, thread_cpu(p.popen.pid), elapsed * RATE_HZ)
+                      for p, b in zip(ps, threads0[name])] for name, ps in procs.items()}  # fmt: skip
     wait_until(lambda: all(o.exists() for o in outs), timeout_s, "every window to end", poll_s=0.1)
     results = [json.loads(o.read_text()) for o in outs]
     lat = np.concatenate([np.load(o.with_suffix(".npy")) for o in outs])
-    return {"results": results, "latencies_us": lat, "cpu_s": cpu, "elapsed_s": elapsed}
+    threads[device_role] = [r.get("threads_us_per_cycle", {}) for r in results]
+    return {"results": results, "latencies_us": lat, "cpu_s": cpu, "elapsed_s": elapsed, "threads": threads}
 
 
 def _summary(m: dict, device_role: str, others: dict[str, str], stream_rate_hz: float) -> dict:
@@ -397,6 +446,12 @@ def _summary(m: dict, device_role: str, others: dict[str, str], stream_rate_hz: 
     pairs = [sum(v[i] for v in per_cycle.values() if isinstance(v, list)) + shared
              for i in range(len(results))]
     out["cores_per_pair"] = [round(p * RATE_HZ / 1e6, 3) for p in pairs]
+    # Where each process's CPU goes, µs per 1 kHz cycle by thread kind (thread_cpu), averaged
+    # over the pairs (the shared process: per pair-cycle, as above).
+    out["threads_us_per_cycle"] = {
+        name: {k: round(sum(t.get(k, 0.0) for t in per) / len(per) / (len(results) if others.get(name) == "shared" else 1), 1)
+               for k in sorted({k for t in per for k in t})}
+        for name, per in m["threads"].items() if per}  # fmt: skip
     return out
 
 
@@ -404,12 +459,13 @@ def _pct(lat: np.ndarray, q: float) -> float | None:
     return round(float(np.percentile(lat, q)), 1) if lat.size else None
 
 
-def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float, bus: str) -> dict:
+def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float, bus: str,
+               link: str = "router") -> dict:  # fmt: skip
     from rehab.run_credentials import RunCredentials
     from wire.keys import Keys
     from wire.network import NetworkSettings
 
-    here = run_dir / f"zenoh-{bus}-{rate:g}-{n}"
+    here = run_dir / f"zenoh-{bus}-{link}-{rate:g}-{n}"
     devices = [f"bench-{i}" for i in range(1, n + 1)]
     port = free_port()
     if bus == "tls":
@@ -429,13 +485,18 @@ def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float, bus
         signing_key = None
         gateway_env = {d: {} for d in devices}
     common = ["--seconds", str(args.seconds), "--warmup-s", str(args.warmup_s), "--stream-rate-hz", f"{rate:g}"]
+    # p2p: each gateway listens for its assist (--assist-listen), the assist connects there.
+    link_ep = {d: f"tls/127.0.0.1:{free_port()}" for d in devices} if link == "p2p" else {}
+    assist_link = {d: ["--gateway-connect", link_ep[d]] if d in link_ep else [] for d in devices}
+    gateway_link = {d: ["--link-endpoint", link_ep[d]] if d in link_ep else [] for d in devices}
     try:
         router = group.start("router", "router", "--listen", ep, *router_args)
         wait_until(lambda: port_open(port), 30, "the router", check=group.check)
         with settings.open_session() as session:
             served = _model_server(session, signing_key)
             assists = [group.start(f"assist-{i}", "assist", "--device-id", f"bench-{i}", "--connect", ep,
-                                   "--log-level", "WARNING") for i in range(1, n + 1)]  # fmt: skip
+                                   "--log-level", "WARNING", *assist_link[f"bench-{i}"])
+                       for i in range(1, n + 1)]  # fmt: skip
             with watcher.open_session() as watching:
                 for d in devices:
                     token = Keys(settings.prefix, d).alive("assist", d)
@@ -444,9 +505,9 @@ def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float, bus
             outs = [here / f"bench-{i}.json" for i in range(1, n + 1)]
             gateways = [group.start(f"gateway-{i}", "bench", "loop", "--role", "gateway", "--device-id",
                                     f"bench-{i}", "--connect", ep, "--out", str(o), *common,
-                                    env=gateway_env[f"bench-{i}"])
+                                    *gateway_link[f"bench-{i}"], env=gateway_env[f"bench-{i}"])
                         for i, o in enumerate(outs, 1)]  # fmt: skip
-            m = _measure(group, {"router": [router], "assist": assists}, outs, args.seconds + 60)
+            m = _measure(group, {"router": [router], "assist": assists}, outs, args.seconds + 60, "gateway")
             assert len(gateways) == n and served  # kept alive (declarations) until here
         return _summary(m, "gateway", {"assist": "per_pair", "router": "shared"}, rate)
     finally:
@@ -467,7 +528,7 @@ def _socket_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float) ->
         for i, o in enumerate(outs, 1):
             group.start(f"device-{i}", "bench", "loop", "--role", "device", "--device-id", str(i),
                         "--out", str(o), *common)  # fmt: skip
-        m = _measure(group, {"relay": [relay], "echo": echoes}, outs, args.seconds + 60)
+        m = _measure(group, {"relay": [relay], "echo": echoes}, outs, args.seconds + 60, "device")
         return _summary(m, "device", {"echo": "per_pair", "relay": "shared"}, rate)
     finally:
         group.stop_all(timeout_s=5.0)
@@ -489,7 +550,10 @@ def _orchestrate(args: argparse.Namespace) -> int:
         pairs = [int(p) for p in str(args.pairs).split(",") if p.strip()]
         rates = [float(r) for r in str(args.stream_rate_hz).split(",") if r.strip()]
         buses = [b.strip() for b in str(args.bus).split(",") if b.strip()]
+        links = [k.strip() for k in str(args.link).split(",") if k.strip()]
         if not buses or any(b not in ("tls", "tcp") for b in buses):
+            raise ValueError
+        if not links or any(k not in ("router", "p2p") for k in links) or ("p2p" in links and "tls" not in buses):
             raise ValueError
         if not pairs or any(p < 1 or p > 16 for p in pairs) or not 1 <= args.seconds <= 600 \
                 or not rates or any(r <= 0 or r > RATE_HZ or RATE_HZ % r for r in rates):  # fmt: skip
@@ -497,7 +561,8 @@ def _orchestrate(args: argparse.Namespace) -> int:
     except ValueError:
         print(f"rehab bench loop: --pairs {args.pairs!r} must be integers in 1..16, --seconds in "
               f"[1, 600] (got {args.seconds}), --stream-rate-hz divisors of 1000 "
-              f"(got {args.stream_rate_hz!r}), --bus a list of tls,tcp (got {args.bus!r})", file=sys.stderr)  # fmt: skip
+              f"(got {args.stream_rate_hz!r}), --bus a list of tls,tcp (got {args.bus!r}), --link a list of "
+              f"router,p2p, p2p with tls only (got {args.link!r})", file=sys.stderr)  # fmt: skip
         return 2
     run_dir = Path(tempfile.mkdtemp(prefix="rehab-bench-loop-"))
     report = {"benchmark": "state->command round trip, 1 kHz device loop, measured at the gateway",
@@ -506,12 +571,17 @@ def _orchestrate(args: argparse.Namespace) -> int:
     try:
         for rate in rates:
             for n in pairs:
-                z = {bus: _zenoh_run(run_dir, n, args, rate, bus) for bus in buses}
+                # "tls", "tcp": through the router; "tls-p2p": the direct gateway<->assist link
+                variants = [(bus, link) for link in links for bus in buses if link == "router" or bus == "tls"]
+                z = {(bus if link == "router" else f"{bus}-{link}"): _zenoh_run(run_dir, n, args, rate, bus, link)
+                     for bus, link in variants}  # fmt: skip
                 s = _socket_run(run_dir, n, args, rate)
                 entry = {"stream_rate_hz": rate, "pairs": n, "zenoh": z, "socket": s,
-                         "zenoh_vs_socket": {bus: _ratios(z[bus], s) for bus in buses}}
+                         "zenoh_vs_socket": {name: _ratios(z[name], s) for name in z}}
                 if "tls" in z and "tcp" in z:
                     entry["tls_vs_tcp"] = _ratios(z["tls"], z["tcp"])
+                if "tls" in z and "tls-p2p" in z:
+                    entry["p2p_vs_router"] = _ratios(z["tls-p2p"], z["tls"])
                 report["runs"].append(entry)
     except (TimeoutError, ServiceDied) as exc:
         report["error"] = str(exc)

@@ -59,6 +59,7 @@ from wire.keys import Keys, validate_id, validate_prefix
 __all__ = [
     "ROLES", "VERBS", "Grant", "role_grants", "subjects_for", "router_access_control", "allowed",
     "identity_role", "MESSAGES", "FLOWS", "DISCOVERY", "permissions", "grants_by_subject", "can",
+    "device_link_access_control",
 ]
 
 ROLES = ("gateway", "assist", "learner", "api")
@@ -240,6 +241,43 @@ def router_access_control(prefix: str = "rehab", devices: Sequence[str] = ()) ->
         policies.append({"id": cn, "rules": rule_ids, "subjects": [cn]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}  # fmt: skip
+
+
+def device_link_access_control(prefix: str, device_id: str) -> dict:
+    """zenoh's ``access_control`` of a gateway that listens for its own assist (the direct
+    gateway↔assist link, :func:`wire.network.gateway_link_settings`).
+
+    zenoh applies access control to every remote transport of a session, whatever its mode, so
+    the gateway enforces this on its listener as the router does on its own (verified on
+    zenoh-python 1.10: ``tests/integration/test_device_link.py``). Default deny; two subjects:
+
+    * ``assist-<device>`` may only do what the state/command loop needs, the same grants the
+      router gives it on those two keys: subscribe to the state (declare_subscriber ingress, put
+      egress), publish commands (put ingress) and learn the gateway's command subscriber
+      (declare_subscriber egress: clients filter on the writer's side). Nothing else passes
+      the link either way: the gateway never relays it to the rest of the bus.
+    * ``router`` (the clinic's router, already enforcing every client's grants): everything, as
+      when the gateway was only its client.
+
+    Any other certificate of the clinic CA matches no subject (deny); another CA's, or none,
+    cannot complete the mTLS handshake.
+    """
+    validate_prefix(prefix)
+    validate_id(device_id, "device id")
+    keys = Keys(prefix, device_id)
+    assist, rules = f"assist-{device_id}", []
+    for message, flow, key in (("declare_subscriber", "ingress", keys.state), ("put", "egress", keys.state),
+                               ("put", "ingress", keys.command),
+                               ("declare_subscriber", "egress", keys.command)):  # fmt: skip
+        rules.append({"id": _rule_id(assist, message, flow), "permission": "allow", "flows": [flow],
+                      "messages": [message], "key_exprs": [key]})  # fmt: skip
+    router_rule = {"id": "router:all", "permission": "allow", "flows": list(FLOWS), "messages": list(MESSAGES),
+                   "key_exprs": [f"{prefix}/**"]}  # fmt: skip
+    return {"enabled": True, "default_permission": "deny", "rules": [*rules, router_rule],
+            "subjects": [{"id": assist, "cert_common_names": [assist]},
+                         {"id": "router", "cert_common_names": ["router"]}],
+            "policies": [{"id": assist, "rules": [r["id"] for r in rules], "subjects": [assist]},
+                         {"id": "router", "rules": ["router:all"], "subjects": ["router"]}]}  # fmt: skip
 
 
 def _includes(rule_key: str, key: str) -> bool:

@@ -343,11 +343,54 @@ class NetworkSettings:
             cfg.insert_json5(key, json.dumps(value))
         return cfg
 
-    def open_session(self):
-        """``zenoh.open`` with these settings."""
+    def open_session(self, extra: Mapping[str, Any] | None = None):
+        """``zenoh.open`` with these settings (and ``extra`` config entries)."""
         import zenoh
 
-        return zenoh.open(self.to_zenoh_config())
+        return zenoh.open(self.to_zenoh_config(extra))
+
+
+# -- the direct gateway<->assist link ----------------------------------------------------------
+# Each state and each command costs a TLS record, a routing step and a hop through the router per
+# side; a gateway that listens for its own assist takes the router off that loop (the router
+# keeps discovery, the learner's and the api's traffic, everything else). The listener is as
+# secure as the router: mTLS with the clinic CA and the gateway's own access control
+# (wire.acl.device_link_access_control), which zenoh enforces on every remote transport.
+def _require_link_tls(settings: NetworkSettings, endpoints: tuple[str, ...], what: str) -> None:
+    if not endpoints:
+        raise InvalidSettingsError(f"{what}: no endpoint given")
+    if not settings.secure:
+        raise InvalidSettingsError(
+            f"{what} needs TLS certificates: its access control knows the assist only by its "
+            "certificate, and a plain listener would let anyone command the device")
+
+
+def gateway_link_settings(settings: NetworkSettings, listen: tuple[str, ...], device_id: str
+                          ) -> tuple[NetworkSettings, dict[str, Any]]:  # fmt: skip
+    """The gateway's settings and extra zenoh entries when it listens on ``listen`` for its
+    assist: peer mode (a client cannot accept links) still connected to the router, its
+    certificate presented on the listener, its own access control, gossip off (nobody learns
+    the listener from the router; the assist is told it)."""
+    from wire.acl import device_link_access_control
+
+    listen = tuple(listen)
+    _require_link_tls(settings, listen, "--assist-listen")
+    linked = settings.with_(mode="peer", listen=listen)
+    return linked, {"access_control": device_link_access_control(settings.prefix, device_id),
+                    "scouting/gossip/enabled": False}  # fmt: skip
+
+
+def assist_link_settings(settings: NetworkSettings, connect: tuple[str, ...]
+                         ) -> tuple[NetworkSettings, dict[str, Any]]:  # fmt: skip
+    """The settings and extra zenoh entries of the assist's second session, connected to its
+    gateway's listener at ``connect`` (state in, commands out), with the same certificate so the
+    gateway knows it. A peer that gives up waiting after 0.5 s and keeps retrying in the
+    background (a client's ``open`` fails, or blocks until the gateway is up): the assist
+    starts in any order and follows a gateway restart (measured: back ~0.05 s after it)."""
+    connect = tuple(connect)
+    _require_link_tls(settings, connect, "--gateway-connect")
+    linked = settings.with_(mode="peer", connect=connect, listen=(), connect_timeout_ms=500)
+    return linked, {"connect/exit_on_failure": False, "scouting/gossip/enabled": False}
 
 
 def _warn_insecure(settings: NetworkSettings) -> None:

@@ -140,3 +140,32 @@ def test_a_query_is_finished_when_its_handler_fails_not_when_the_gc_runs():
     except RuntimeError:
         pass
     assert query.dropped == 1
+
+
+# -- the direct gateway<->assist link --------------------------------------------------------
+def test_the_direct_link_needs_tls_and_gives_the_gateway_its_own_access_control(tmp_path):
+    from wire.network import assist_link_settings, gateway_link_settings
+    from wire.pki import throwaway_pki
+
+    plain = NetworkSettings(insecure=True)
+    with pytest.raises(InvalidSettingsError, match="needs TLS"):
+        gateway_link_settings(plain, ("tcp/127.0.0.1:7448",), "hd2-1")
+    with pytest.raises(InvalidSettingsError, match="needs TLS"):
+        assist_link_settings(plain, ("tcp/127.0.0.1:7448",))
+    pki = throwaway_pki(tmp_path, ["gateway-hd2-1", "assist-hd2-1"])
+    gateway = NetworkSettings(connect=("tls/127.0.0.1:7447",), tls=pki.tls("gateway-hd2-1"))
+    with pytest.raises(InvalidSettingsError, match="not tls/"):
+        gateway_link_settings(gateway, ("tcp/127.0.0.1:7448",), "hd2-1")
+    with pytest.raises(InvalidSettingsError, match="no endpoint"):
+        gateway_link_settings(gateway, (), "hd2-1")
+    linked, extra = gateway_link_settings(gateway, ("tls/127.0.0.1:7448",), "hd2-1")
+    entries = linked.zenoh_entries()
+    assert entries["mode"] == "peer" and entries["listen/endpoints"] == ["tls/127.0.0.1:7448"]
+    assert entries["connect/endpoints"] == ["tls/127.0.0.1:7447"]  # still the router's client
+    assert entries["transport/link/tls"]["enable_mtls"] and entries["transport/link/protocols"] == ["tls"]
+    assert extra["access_control"]["default_permission"] == "deny"
+    assert extra["scouting/gossip/enabled"] is False
+    assist = NetworkSettings(connect=("tls/127.0.0.1:7447",), tls=pki.tls("assist-hd2-1"))
+    link, link_extra = assist_link_settings(assist, ("tls/127.0.0.1:7448",))
+    assert link.connect == ("tls/127.0.0.1:7448",) and link.listen == () and link.secure
+    assert link_extra["connect/exit_on_failure"] is False

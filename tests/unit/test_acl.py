@@ -306,3 +306,40 @@ def test_router_turns_the_acl_on_with_tls_and_refuses_it_without(tmp_path, capsy
     import json
 
     assert json.loads(capsys.readouterr().out) == A.router_access_control("rehab", ["hd2-1"])
+
+
+# -- the gateway's own listener for its assist (the direct link) -----------------------------
+LINK = A.device_link_access_control("rehab", "hd2-1")
+K1 = Keys("rehab", "hd2-1")
+
+
+def test_the_link_lets_only_its_assist_take_state_and_give_commands():
+    assert LINK["enabled"] is True and LINK["default_permission"] == "deny"
+    assert who("subscribe", K1.state, LINK) == {"assist-hd2-1", "router"}
+    assert who("publish", K1.command, LINK) == {"assist-hd2-1", "router"}
+    # the assist learns the gateway's command subscriber (writer-side filtering), nothing more
+    assert A.allowed(LINK, "assist-hd2-1", "declare_subscriber", "egress", K1.command)
+
+
+@pytest.mark.parametrize("cn", ["assist-hd2-1", "assist-hd2-2", "gateway-hd2-2", "learner", "api", "stranger", None])
+def test_over_the_link_nobody_but_the_router_reaches_anything_else(cn):
+    others = [K1.control, K1.trial(1), K1.session, K1.status, K1.fault, Keys("rehab", "hd2-2").command,
+              "rehab/learner/control", "rehab/models/door/current", K1.alive("gateway", "hd2-1")]
+    for key in others:
+        for message, flow in itertools.product(A.MESSAGES, A.FLOWS):
+            assert not A.allowed(LINK, cn, message, flow, key), (cn, message, flow, key)
+    if cn != "assist-hd2-1":
+        for message, flow in itertools.product(A.MESSAGES, A.FLOWS):
+            assert not A.allowed(LINK, cn, message, flow, K1.state)
+            assert not A.allowed(LINK, cn, message, flow, K1.command)
+    # the assist may read the state and write commands, never the other way round
+    assert not A.allowed(LINK, "assist-hd2-1", "put", "ingress", K1.state)
+    assert not A.allowed(LINK, "assist-hd2-1", "put", "egress", K1.command)
+
+
+def test_the_router_keeps_everything_it_had_and_zenoh_accepts_it_in_a_peer_config():
+    for key in (K1.control, K1.session, K1.trial(3), K1.alive("gateway", "hd2-1"), K1.state):
+        assert all(A.allowed(LINK, "router", m, f, key) for m, f in itertools.product(A.MESSAGES, A.FLOWS))
+    settings = NetworkSettings(mode="peer", connect=(), listen=("tcp/127.0.0.1:0",))
+    cfg = settings.to_zenoh_config({"access_control": LINK})
+    assert '"default_permission":"deny"' in cfg.get_json("access_control")
