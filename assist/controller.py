@@ -43,10 +43,16 @@ from assist.adaptive_pid import AdaptivePid, AdaptivePidSettings
 from learner.interaction import HandEstimator
 from learner.time_reference import TimeReference, TimeTable
 from wire.messages import CommandFlags as AssistFlag
+from wire.state_batch import COLUMNS
 
 __all__ = ["AssistFlag", "AssistLaw", "AssistOutput", "AssistController", "ForceModel", "PreparedModel"]
 
 DEVICE_AXES = 3
+# Where each quantity starts in a device row (wire.state_batch.COLUMNS; the core reads the row
+# the gateway records and streams, with no other representation between them).
+_ROW = len(COLUMNS)
+_TIME, _POS, _VEL, _ACC, _FORCE, _ASSIST = (COLUMNS.index(c) for c in (
+    "trial_time_s", "position_m_x", "velocity_m_s_x", "acceleration_m_s2_x", "force_n_x", "assist_force_n_x"))
 
 
 class ForceModel(Protocol):
@@ -117,11 +123,20 @@ class PreparedModel:
 
     def hand_position(self, position_m, velocity_m_s, acceleration_m_s2, force_n) -> list[float]:
         """Eq. 2 on the task axes of (3,) device vectors; returns q floats."""
+        row = [0.0, 0.0, 0.0, *map(float, position_m[:3]), *map(float, velocity_m_s[:3]),
+               *map(float, acceleration_m_s2[:3]), *map(float, force_n[:3])]  # fmt: skip
+        return self.hand_position_row(row, 0)
+
+    def hand_position_row(self, v, b: int) -> list[float]:
+        """Eq. 2 on the task axes of the device row at ``v[b:b + 22]`` (wire.state_batch.COLUMNS)."""
         ix, c, d = self._ix, self._compliance, self._damping  # type: ignore[attr-defined]
-        v = [float(velocity_m_s[a]) for a in ix]
-        drive = [float(acceleration_m_s2[a]) + sum(dr * vj for dr, vj in zip(d[i], v)) + float(force_n[a])
-                 for i, a in enumerate(ix)]
-        return [float(position_m[a]) + sum(cr * dj for cr, dj in zip(c[i], drive)) for i, a in enumerate(ix)]
+        if len(ix) == 1:  # the door: one axis, the same sums without the generators
+            a = ix[0]
+            return [v[b + _POS + a] + c[0][0] * (v[b + _ACC + a] + d[0][0] * v[b + _VEL + a] + v[b + _FORCE + a])]
+        vel = [v[b + _VEL + a] for a in ix]
+        drive = [v[b + _ACC + a] + sum(dr * vj for dr, vj in zip(d[i], vel)) + v[b + _FORCE + a]
+                 for i, a in enumerate(ix)]  # fmt: skip
+        return [v[b + _POS + a] + sum(cr * dj for cr, dj in zip(c[i], drive)) for i, a in enumerate(ix)]
 
     def predict(self, h, t: float) -> tuple[np.ndarray, np.ndarray]:
         """E[r | h, t]: mean (p,) and covariance (p, p) of the therapist's force (fast path)."""
@@ -229,7 +244,46 @@ class AssistController:
                 and _finite(position_m, velocity_m_s, acceleration_m_s2, force_n, applied)):
             pid.reset()
             return AssistOutput(_ZERO, AssistFlag.BAD_INPUT)
+        row = [0.0, 0.0, float(trial_time_s)]
+        for vector in (position_m, velocity_m_s, acceleration_m_s2, force_n, _ZERO, applied):
+            row.extend((float(vector[0]), float(vector[1]), float(vector[2])))
+        return self._compare(prepared, pid, row, 0, assist_force_n is not None)
 
+    def step_rows(self, trial_id: int, rows, n: int, perf=None, on_output=None) -> AssistOutput:
+        """Every sample of ``n`` consecutive device rows, oldest first; the last one's output.
+
+        ``rows`` is a StateBatch's flat tuple of ``n`` × 22 floats (wire.state_batch.COLUMNS);
+        ``perf`` (an :class:`assist.performance.TrialPerformance`) is given each compared sample
+        and ``on_output`` each output. The outputs are :meth:`step`'s on each row
+        (``tests/unit/test_controller_golden.py``), with what a batch allows done once for all
+        its rows: the model and trial checks and one finiteness test of every value.
+        """
+        prepared, pid = self._prepared, self._pid
+        total = sum(rows)
+        fast = prepared is not None and pid is not None and trial_id != 0 and total - total == 0.0
+        if fast and trial_id != self._trial_id:
+            self.start_trial(trial_id, self._assist_enabled)
+        out = None
+        for b in range(0, n * _ROW, _ROW):
+            if fast:
+                out = self._compare(prepared, pid, rows, b, True)
+            else:  # no model, no trial, or a non-finite value somewhere: row by row, as step()
+                out = self.step(trial_id, rows[b + _TIME], rows[b + _POS:b + _POS + 3], rows[b + _VEL:b + _VEL + 3],
+                                rows[b + _ACC:b + _ACC + 3], rows[b + _FORCE:b + _FORCE + 3],
+                                rows[b + _ASSIST:b + _ASSIST + 3])  # fmt: skip
+            if perf is not None and out.expected_force_n is not None:
+                ix = self._prepared.index  # type: ignore[union-attr]
+                perf.add([rows[b + _FORCE + a] for a in ix], [rows[b + _ASSIST + a] for a in ix],
+                         out.expected_force_n, out.sigma_n)  # fmt: skip
+            if on_output is not None:
+                on_output(out)
+        if out is None:
+            raise ValueError(f"step_rows needs at least one row; got n={n}")
+        return out
+
+    def _compare(self, prepared: PreparedModel, pid: AdaptivePid, v, b: int, has_applied: bool) -> AssistOutput:
+        """One finite device row at ``v[b:b + 22]`` against the model: the cycle after its checks."""
+        trial_time_s = v[b + _TIME]
         last = self._last_trial_time_s
         dt = 0.0 if last is None else trial_time_s - last
         if dt < 0 or dt > 0.1:  # time went back or a long gap: restart the PID's memory
@@ -237,20 +291,20 @@ class AssistController:
             dt = 0.0
         self._last_trial_time_s = trial_time_s
 
-        hand = prepared.hand_position(position_m, velocity_m_s, acceleration_m_s2, force_n)
+        hand = prepared.hand_position_row(v, b)
         mean, sigma = prepared.reference(hand, trial_time_s, self.law.reference == "time")
         if not _finite_list(mean) or not _finite_list(sigma):
             pid.reset()
             return AssistOutput(_ZERO, AssistFlag.BAD_INPUT)
         ix = prepared.index
-        measured = [float(force_n[a]) for a in ix]
+        measured = [v[b + _FORCE + a] for a in ix]
         patient_error = [m - f for m, f in zip(mean, measured)]
         if not self._assist_enabled:
             # Unassisted trial: no force, but the comparison with the therapist is still made
             # (the per-trial measures of an unassisted patient need it).
             return AssistOutput(_ZERO, AssistFlag.ASSIST_DISABLED, mean, sigma, patient_error, hand)
         spread = sigma if self.settings.form == "sigma" else [s * s for s in sigma]
-        own = [float(applied[a]) for a in ix] if self.law.error == "cooperative" and assist_force_n is not None else None
+        own = [v[b + _ASSIST + a] for a in ix] if self.law.error == "cooperative" and has_applied else None
         terms = pid.step(mean, measured, spread, dt, own)
         flags = AssistFlag.SATURATED if terms.saturated else AssistFlag.NONE
         ramp = self.law.soft_start_s

@@ -193,15 +193,7 @@ class AssistService:
         v = batch.values
         # Every sample goes through the controller (its integral and derivative see the 1 kHz
         # signal whatever the stream rate); one command answers the batch's last sample.
-        for b in range(0, batch.n * 22, 22):
-            applied = v[b + 18:b + 21]
-            force_n = v[b + 12:b + 15]
-            out = controller.step(trial_id, v[b + 2], v[b + 3:b + 6], v[b + 6:b + 9], v[b + 9:b + 12],
-                                  force_n, applied)  # fmt: skip
-            if perf is not None and out.expected_force_n is not None:
-                ix = controller.model.index
-                perf.add([force_n[a] for a in ix], [applied[a] for a in ix], out.expected_force_n,
-                         out.sigma_n)  # fmt: skip
+        out = controller.step_rows(trial_id, v, batch.n, perf)
         flags = int(out.flags)
         if self._flag_swap:
             flags |= CommandFlags.MODEL_SWAPPED
