@@ -25,6 +25,12 @@ How the variability enters is ``coupling``:
     stay 2σ short for the whole trial: a task held at the band's edge, e.g. a door 0.3 N short
     of the therapist's hold force, is never done). It is driven only as the patient's own error
     leaves the band and forgets, at the leak rate, while the patient alone is inside it;
+  - the band has a width in time too: the therapist's force is looked up at the patient's
+    progress along the therapist's mean hand path, up to ``lag_tolerance_s`` behind the clock
+    (:class:`learner.time_reference.ProgressClock`, applied by ``assist.controller``): a
+    patient a little behind the therapist's schedule is compared with where they are, not
+    pushed toward where the therapist already was (on the cake that push pointed the knife
+    along the therapist's later tangent, off the arc);
   - the gains are scheduled on ρ = y²/w² (eq. 12 written with e² against Σ², dimensionless):
     ``K = clamp(K0 + K'(ρ − 1), 0, K_max)`` — below K0 inside the band, K0 at its edge, above it
     outside (likewise I and D; K' here has no unit). On the task's error, not the patient's own:
@@ -106,7 +112,8 @@ class AdaptivePidSettings:
     spread term of the "gains" coupling. The band coupling's own: ``leak_per_s`` the forgetting
     rate (1/s) at the band's centre, ``recentre_per_s`` the slow integral gain (1/s) on the error
     to the mean, ``error_filter_s`` the time constant of the patient error its proportional term
-    sees.
+    sees, ``lag_tolerance_s`` how far behind the clock the patient's progress may index the
+    reference (0: the clock alone, the band law before it).
     """
 
     gains: PidGains = field(default_factory=PidGains)
@@ -115,8 +122,9 @@ class AdaptivePidSettings:
     form: str = "sigma"
     band_sigmas: float = 2.0
     leak_per_s: float = 5.0
-    recentre_per_s: float = 3.0
+    recentre_per_s: float = 1.5
     error_filter_s: float = 0.03
+    lag_tolerance_s: float = 0.5
     derivative_filter_s: float = 0.05
     integral_limit_n: float = 8.0
     force_limit_n: float = 12.0
@@ -132,7 +140,7 @@ class AdaptivePidSettings:
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be finite and > 0; got {value!r}")
-        for name in ("leak_per_s", "recentre_per_s", "error_filter_s"):
+        for name in ("leak_per_s", "recentre_per_s", "error_filter_s", "lag_tolerance_s"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and ≥ 0; got {value!r}")

@@ -41,7 +41,7 @@ import numpy as np
 
 from assist.adaptive_pid import AdaptivePid, AdaptivePidSettings
 from learner.interaction import HandEstimator
-from learner.time_reference import TimeReference, TimeTable
+from learner.time_reference import ProgressClock, TimeReference, TimeTable
 from wire.messages import CommandFlags as AssistFlag
 from wire.state_batch import COLUMNS
 
@@ -112,10 +112,18 @@ class PreparedModel:
         fast = getattr(self.model, "predict_one", None)
         has_mixture = hasattr(self.model, "weights_") and hasattr(self.model, "covariances_")
         table = TimeTable(TimeReference.from_model(self.model)) if has_mixture else None
+        # the therapist's mean hand path E[h | t], for the band law's tolerance in time
+        path = TimeTable(TimeReference.from_model(self.model, "hand"), step_s=0.01) if has_mixture else None
         for name, value in (("_ix", tuple(self.axes)), ("_compliance", hand.compliance.tolist()),
-                            ("_damping", hand.damping.tolist()), ("_table", table),
+                            ("_damping", hand.damping.tolist()), ("_table", table), ("_path", path),
                             ("_predict", fast if callable(fast) else self.model.predict)):
             object.__setattr__(self, name, value)
+
+    def progress_clock(self, lag_s: float) -> ProgressClock | None:
+        """A clock that follows a patient's progress along this model's mean hand path (None for
+        models without mixture arrays, or ``lag_s`` = 0: the clock alone)."""
+        path = self._path  # type: ignore[attr-defined]
+        return ProgressClock(path, lag_s) if path is not None and lag_s > 0 else None
 
     @property
     def index(self) -> tuple[int, ...]:
@@ -185,6 +193,7 @@ class AssistController:
         self.law = law or AssistLaw()
         self._prepared: PreparedModel | None = None
         self._pid: AdaptivePid | None = None
+        self._progress: ProgressClock | None = None  # band law: the reference's time (see adaptive_pid)
         self._trial_id = 0
         self._assist_enabled = False
         self._last_trial_time_s: float | None = None
@@ -205,11 +214,16 @@ class AssistController:
         if self._pid is None or self._pid.p != len(prepared.axes):
             self._pid = AdaptivePid(self.settings, len(prepared.axes))
         self._prepared = prepared
+        lag = self.settings.lag_tolerance_s if self.settings.uses_band and self.law.reference == "time" else 0.0
+        previous, self._progress = self._progress, prepared.progress_clock(lag)
+        if previous is not None and self._progress is not None and self._trial_id:
+            self._progress.reset(previous.progress_s)  # a new model mid-trial: keep the patient's progress
 
     def clear_model(self) -> None:
         """Forget the model (e.g. a trial of a task that has none): zero force, ``NO_MODEL``."""
         self._prepared = None
         self._pid = None
+        self._progress = None
 
     def start_trial(self, trial_id: int, assist_enabled: bool) -> None:
         """Begin a trial: assistance starts from a clean integral and derivative."""
@@ -218,6 +232,8 @@ class AssistController:
         self._last_trial_time_s = None
         if self._pid is not None:
             self._pid.reset()
+        if self._progress is not None:
+            self._progress.reset()
 
     def end_trial(self) -> None:
         self._trial_id = 0
@@ -292,7 +308,9 @@ class AssistController:
         self._last_trial_time_s = trial_time_s
 
         hand = prepared.hand_position_row(v, b)
-        mean, sigma = prepared.reference(hand, trial_time_s, self.law.reference == "time")
+        progress = self._progress
+        at = trial_time_s if progress is None else progress.time(trial_time_s, hand)
+        mean, sigma = prepared.reference(hand, at, self.law.reference == "time")
         if not _finite_list(mean) or not _finite_list(sigma):
             pid.reset()
             return AssistOutput(_ZERO, AssistFlag.BAD_INPUT)

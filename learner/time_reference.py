@@ -10,6 +10,13 @@ estimate is computed *from* the measured force, and on a rendered impedance (the
 estimated hand position are tied by the task's own impedance, so E[r | h, t] evaluated at the
 patient's own estimate reproduces the patient's force whatever it is — the comparison becomes
 blind to weakness. Time indexes the task's progress independently of the patient's force.
+
+:class:`ProgressClock` tolerates a patient who is behind the therapist's schedule by a bounded
+lag: it follows the patient's progress along the therapist's mean hand path E[h | t] (the same
+mixture, its hand dimensions conditioned on t: ``TimeReference.from_model(model, "hand")``) and
+gives the moment of the therapist's task to compare with, never earlier than ``lag_s`` behind
+the clock, never ahead of it. Progress alone would be blind again (on a rendered impedance the
+force at a position is the same for anyone there); the clock bound keeps the weakness visible.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ import numpy as np
 
 from learner.gmr import condition
 
-__all__ = ["TimeReference", "TimeTable"]
+__all__ = ["ProgressClock", "TimeReference", "TimeTable"]
 
 
 class TimeReference:
@@ -44,10 +51,21 @@ class TimeReference:
         self.time_range_s = (float(lo), float(hi))
 
     @classmethod
-    def from_model(cls, model) -> "TimeReference":
-        """From a fitted ImpedanceModel (uses its trained time range for clamping)."""
-        return cls(model.weights_, model.means_, model.covariances_, model.p_,
-                   getattr(model, "time_range_s_", None))
+    def from_model(cls, model, outputs: str = "force") -> "TimeReference":
+        """From a fitted ImpedanceModel (uses its trained time range for clamping).
+
+        ``outputs`` "force": E[r | t] (the default); "hand": E[h | t], the therapist's mean hand
+        path — the same mixture with its hand dimensions moved in front (a marginal keeps the
+        weights, so the reordering is all it takes).
+        """
+        w, mu, cov, p = model.weights_, np.asarray(model.means_), np.asarray(model.covariances_), model.p_
+        if outputs == "hand":
+            q = mu.shape[1] - p - 1
+            order = [*range(p, p + q), *range(p), p + q]
+            mu, cov, p = mu[:, order], cov[:, order][:, :, order], q
+        elif outputs != "force":
+            raise ValueError(f"outputs must be 'force' or 'hand'; got {outputs!r}")
+        return cls(w, mu, cov, p, getattr(model, "time_range_s_", None))
 
     def predict_one(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Mean (p,) N and covariance (p, p) N² of the therapist's force at time t s."""
@@ -98,3 +116,59 @@ class TimeTable:
         w = x - i
         m0, m1, s0, s1 = self.mean[i], self.mean[i + 1], self.std[i], self.std[i + 1]
         return ([a + w * (b - a) for a, b in zip(m0, m1)], [a + w * (b - a) for a, b in zip(s0, s1)])
+
+
+class ProgressClock:
+    """The moment of the therapist's task a patient is compared with: their progress along the
+    therapist's mean hand path, bounded by the clock (module doc).
+
+    ``path`` is a :class:`TimeTable` of E[h | t] (its ``mean`` rows are hand points, one per
+    ``1/path.inv_step`` s). :meth:`time` gives ``clamp(progress, t − lag_s, t)``: a patient up to
+    ``lag_s`` behind the therapist's schedule is compared with where they are; further behind,
+    with the therapist ``lag_s`` ago; never with a moment ahead of the clock. ``progress`` is the
+    time of the path's point nearest the patient's hand estimate among the moments that clamp
+    can give (t − lag_s .. t) and not before the progress already found (it never goes back).
+    It is searched once per row of the path (10 ms rows: a few µs per search), not per sample;
+    in between, the reference runs with the clock at the lag last found.
+    ``lag_s`` = 0 is the clock itself. Pure; ``reset`` per trial.
+    """
+
+    def __init__(self, path: TimeTable, lag_s: float):
+        if not (math.isfinite(lag_s) and lag_s >= 0.0):
+            raise ValueError(f"lag_s must be finite and >= 0; got {lag_s!r}")
+        self.path, self.lag_s = path, float(lag_s)
+        self._points = np.asarray(path.mean, dtype=float)  # (rows, q)
+        self._step_s = 1.0 / path.inv_step if path.inv_step > 0 else math.inf
+        self.reset()
+
+    def reset(self, progress_s: float | None = None) -> None:
+        """Back to the start of the path (a new trial), or to ``progress_s`` (a new model mid-trial)."""
+        self._row = 0 if progress_s is None else self._row_at(progress_s)
+        self._next_search_s = -math.inf
+        self._lag = 0.0  # how far behind the clock the reference runs, s (0 .. lag_s)
+
+    def _row_at(self, t: float) -> int:
+        path = self.path
+        row = int((t - path.t0) * path.inv_step) if path.inv_step > 0 else 0
+        return min(max(row, 0), path.last)
+
+    @property
+    def progress_s(self) -> float:
+        """Where along the therapist's schedule the patient's progress was last found, s."""
+        return self.path.t0 + self._row * self._step_s if self.path.inv_step > 0 else self.path.t0
+
+    def time(self, t: float, hand) -> float:
+        """The reference time (s) for clock time ``t`` and the hand estimate ``hand`` (q floats)."""
+        if self.lag_s == 0.0:
+            return t
+        if t >= self._next_search_s:
+            self._next_search_s = t + self._step_s
+            lo, hi = max(self._row, self._row_at(t - self.lag_s)), self._row_at(t)
+            if hi > lo:
+                gap = self._points[lo:hi + 1] - np.asarray(hand, dtype=float)
+                self._row = lo + int(np.argmin(np.einsum("ij,ij->i", gap, gap)))
+            # nearest at the clock's own row: on schedule or ahead of it, compared at the clock
+            behind = 0.0 if self._row >= hi else t - self.progress_s
+            self._lag = self.lag_s if behind > self.lag_s else (behind if behind > 0.0 else 0.0)
+        # between two searches the reference runs with the clock at the lag last found
+        return t - self._lag
