@@ -54,10 +54,14 @@ def _rows(p_axes: tuple[int, ...], n: int = 800) -> list[list[float]]:
     return rows
 
 
+# The band law as the values were recorded: the clock reference alone and recentring at 3/s
+# (issue 14 then gave the band a width in time and halved the recentring: the last test).
+CLOCK_BAND = AdaptivePidSettings(recentre_per_s=3.0, lag_tolerance_s=0.0)
+
 SCENARIOS = {
-    "door_time": ((0,), AdaptivePidSettings(), AssistLaw(), True),
-    "cake_time": ((0, 1), AdaptivePidSettings(), AssistLaw(), True),
-    "door_hand": ((0,), AdaptivePidSettings(), AssistLaw(reference="hand_time"), True),
+    "door_time": ((0,), CLOCK_BAND, AssistLaw(), True),
+    "cake_time": ((0, 1), CLOCK_BAND, AssistLaw(), True),
+    "door_hand": ((0,), CLOCK_BAND, AssistLaw(reference="hand_time"), True),
     "fixed": ((0,), AdaptivePidSettings(adaptive=False), AssistLaw(), True),
 }
 
@@ -143,3 +147,18 @@ def test_the_per_sample_step_reproduces_the_golden_values(name):
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
 def test_the_batch_driver_reproduces_the_golden_values(name, batch_size):
     _check(name, scenario_outputs(name, batch=True, batch_size=batch_size))
+
+
+@pytest.mark.parametrize("axes", [(0,), (0, 1)])
+def test_the_batch_driver_is_the_per_sample_step_under_the_default_law(axes):
+    """The default band law reads the reference at the patient's progress (a stateful clock):
+    both drivers give the same outputs, sample for sample."""
+    SCENARIOS["default"] = (axes, AdaptivePidSettings(), AssistLaw(), True)
+    try:
+        single = scenario_outputs("default", batch=False)
+        for batch_size in (4, 64):
+            batched = scenario_outputs("default", batch=True, batch_size=batch_size)
+            assert batched[-1] == single[-1]  # the performance summary
+            np.testing.assert_allclose(batched[:-1], single[:-1], rtol=0, atol=1e-12)
+    finally:
+        del SCENARIOS["default"]
