@@ -225,7 +225,10 @@ def test_a_second_sender_cannot_drive_the_gateway(rig):
     # device's would instead make the real peer's frames stale ("... not advancing").
     for fault in rig.device_faults(t0):
         assert "not advancing" not in fault.detail and "backwards" not in fault.detail, fault
-    assert rig.nonzero_commands() > c0 + 200 and peer.last_force != Z3
+    # The preload is commanded again (waited for, not sampled: a genuine silence fault of a
+    # starved host zeroes the last frame for a moment, then clears).
+    wait_for(lambda: rig.nonzero_commands() > c0 + 200 and peer.last_force != Z3, 10, 0.005,
+             "the preload commanded after the intrusion")  # fmt: skip
     extra = rig.status_extra()
     udp = extra.get("udp")  # UdpDevice.counters(), once the gateway status publishes them
     if udp is not None:
