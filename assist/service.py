@@ -51,6 +51,7 @@ from wire.messages import (
     ServiceStatus,
     SessionEvent,
     TrialRecord,
+    TrialSummary,
     encode,
     encode_command,
 )
@@ -133,18 +134,19 @@ class AssistService:
         self._asked: set[int] = set()  # device trial numbers already looked up (joined mid-way)
         self._flag_swap = False
         self._seq = 0
-        self.last_summaries: list[dict] = []
+        self._summary_seq = 0  # TrialSummary.seq: this instance's summaries, counted
+        self.last_summaries: list[TrialSummary] = []
         self._fetches: queue.Queue = queue.Queue()
         self._stop = threading.Event()
 
         loop_session = session if link_session is None else link_session
         self._cmd_pub = loop_session.declare_publisher(keys.command, **qos.COMMAND.kwargs())
         self._status_pub = session.declare_publisher(keys.assist_status, **qos.STATUS.kwargs())
-        self._perf_pub = session.declare_publisher(f"{keys.assist_status}/performance", **qos.SESSION.kwargs())
+        self._perf_pub = session.declare_publisher(keys.trial_summaries, **qos.SESSION.kwargs())
         self._declared = [
             session.declare_subscriber(keys.session, self._on_session),
             session.declare_subscriber(f"{keys.prefix}/models/*/current", self._on_announcement),
-            session.declare_queryable(f"{keys.assist_status}/performance", answering(self._on_performance_query)),
+            session.declare_queryable(keys.trial_summaries, answering(self._on_performance_query)),
             session.liveliness().declare_token(keys.alive("assist", self.instance)),
             # A learner (re)appearing may hold a current model we could not fetch before.
             session.liveliness().declare_subscriber(keys.alive_any("learner"), self._on_learner_alive,
@@ -282,13 +284,15 @@ class AssistService:
 
     def _publish_summary(self, event: SessionEvent, perf: TrialPerformance) -> None:
         prepared = self.controller.model
-        summary = {"trial_id": event.trial_id, "session_id": event.session_id, "task": event.task,
-                   "assist": self._assist_on, "controller": "fixed" if self.controller is self._controllers["fixed"] else "adaptive",
-                   "model_version": prepared.version if prepared else 0,
-                   "model_id": prepared.model_id if prepared else "", **perf.summary()}
+        self._summary_seq += 1
+        summary = TrialSummary(
+            self._summary_seq, time.time_ns(), self.instance, trial_id=event.trial_id,
+            session_id=event.session_id, task=event.task, assist=self._assist_on,
+            controller="fixed" if self.controller is self._controllers["fixed"] else "adaptive",
+            model_version=prepared.version if prepared else 0,
+            model_id=prepared.model_id if prepared else "", **perf.summary())
         self.last_summaries = (self.last_summaries + [summary])[-50:]
-        msg = ServiceStatus(event.trial_id, time.time_ns(), "assist", self.instance, summary)
-        self._perf_pub.put(encode(msg))
+        self._perf_pub.put(encode(summary))
 
     def _on_performance_query(self, query) -> None:
         """Reply with the kept per-trial summaries (``?trial_id=N`` for one); bad requests are counted."""
@@ -306,9 +310,8 @@ class AssistService:
             return
         counters.accepted += 1
         for summary in list(self.last_summaries):
-            if not wanted or str(summary["trial_id"]) == wanted:
-                msg = ServiceStatus(summary["trial_id"], time.time_ns(), "assist", self.instance, summary)
-                query.reply(query.key_expr, encode(msg))
+            if not wanted or str(summary.trial_id) == wanted:
+                query.reply(query.key_expr, encode(summary))
 
     @staticmethod
     def _reply_error(query, error: str) -> None:

@@ -60,7 +60,7 @@ def merge_metrics(task_metrics: dict[str, Any], summary: dict[str, Any] | None,
                   missing_reason: str = "") -> dict[str, Any]:
     """One flat metrics dict: the gateway's task metrics plus the assist's per-trial measures.
 
-    ``summary`` is the assist's ``ServiceStatus.counters`` for the trial (None if it never came:
+    ``summary`` is the assist's ``TrialSummary.measures()`` for the trial (None if it never came:
     then ``assist_summary_missing`` says why). ``n_samples`` mirrors the device's row count.
     """
     metrics = dict(task_metrics)

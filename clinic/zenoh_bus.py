@@ -6,7 +6,7 @@ What it declares on the session (``{p}`` = prefix):
 * subscribers ``{p}/device/*/status`` (DeviceStatus), ``{p}/device/*/fault`` (FaultEvent:
   watchdog / device faults between two statuses), ``{p}/device/*/session`` (SessionEvent),
   ``{p}/assist/*/status`` (the assist's counters: which model it holds per task),
-  ``{p}/assist/*/status/performance`` (its per-trial summary) and ``{p}/learner/recordings``
+  ``{p}/assist/*/status/performance`` (its per-trial TrialSummary) and ``{p}/learner/recordings``
   (RecordingEvent: a trial's recording stored or refused — a demonstration's end waits for it
   instead of polling the learner, and asks the learner only every ``recording_retry_s`` in case
   the event was missed, e.g. published while this service was down);
@@ -42,7 +42,7 @@ from wire.errors import InvalidIdError
 from wire.keys import Keys, validate_id
 from wire.state_batch import HapticState, StateBatch
 from wire.messages import (DecodeCounters, DeviceStatus, FaultEvent, RecordingEvent, ServiceStatus,
-                           SessionEvent, StateFlags)
+                           SessionEvent, StateFlags, TrialSummary)
 from wire.rpc import PeerUnavailable, RemoteError, call
 
 __all__ = ["ZenohBus"]
@@ -130,7 +130,7 @@ class ZenohBus:
             session.declare_subscriber(self.keys.all_devices("fault"), self._on_fault),
             session.declare_subscriber(self.keys.all_devices("session"), self._on_session),
             session.declare_subscriber(f"{p}/assist/*/status", self._on_assist_status),
-            session.declare_subscriber(f"{p}/assist/*/status/performance", self._on_summary),
+            session.declare_subscriber(self.keys.all_trial_summaries, self._on_summary),
             session.declare_subscriber(self.keys.learner_recordings, self._on_recording),
         ]
         self._prime_liveliness(f"{p}/alive/**", 1.0)
@@ -241,9 +241,9 @@ class ZenohBus:
                 self._assist_models[self._chunk_after(sample.key_expr, "assist")] = msg.counters["models"]
 
     def _on_summary(self, sample) -> None:
-        msg = self.counters["assist"].try_decode(sample.payload.to_bytes(), ServiceStatus)
+        msg = self.counters["assist"].try_decode(sample.payload.to_bytes(), TrialSummary)
         if msg is not None:
-            self._keep_summary(self._chunk_after(sample.key_expr, "assist"), msg.counters)
+            self._keep_summary(self._chunk_after(sample.key_expr, "assist"), msg.measures())
 
     def _keep_summary(self, device_id: str, summary: dict) -> None:
         try:
@@ -297,14 +297,14 @@ class ZenohBus:
             self._summary_arrived.wait_for(lambda: key in self._summaries, self.summary_wait_s)
             if key in self._summaries:
                 return self._summaries[key], ""
-        selector = f"{self.keys.for_device(device_id).assist_status}/performance?trial_id={event.trial_id}"
+        selector = f"{self.keys.for_device(device_id).trial_summaries}?trial_id={event.trial_id}"
         try:
             for reply in self.session.get(selector, timeout=min(1.0, self.timeout_s)):
                 if reply.ok is None:
                     continue
-                msg = self.counters["assist"].try_decode(reply.ok.payload.to_bytes(), ServiceStatus)
-                if msg is not None and msg.counters.get("session_id") == event.session_id:
-                    self._keep_summary(device_id, msg.counters)
+                msg = self.counters["assist"].try_decode(reply.ok.payload.to_bytes(), TrialSummary)
+                if msg is not None and msg.session_id == event.session_id:
+                    self._keep_summary(device_id, msg.measures())
         except zenoh.ZError as exc:
             log.warning("assist performance query failed: %s", exc)
         with self._lock:

@@ -124,14 +124,14 @@ def role_grants(role: str, keys: Keys) -> tuple[Grant, ...]:
         return (
             Grant("publish", keys.command, "ForceCommand to its device"),
             Grant("publish", keys.assist_status, "ServiceStatus"),
-            Grant("publish", f"{keys.assist_status}/performance", "per-trial summary"),
+            Grant("publish", keys.trial_summaries, "TrialSummary of each trial"),
             Grant("subscribe", keys.state, "its device's state stream"),
             Grant("subscribe", keys.session, "its device's trial boundaries"),
             Grant("subscribe", f"{p}/models/*/current", "model announcements"),
             Grant("query", f"{p}/models/*/current", "current model of a task (at start-up)"),
             Grant("query", f"{p}/models/*/versions/*", "model blobs"),
             Grant("query", keys.trials, "join a running trial from its device's record"),
-            Grant("serve", f"{keys.assist_status}/performance", "per-trial summary on request"),
+            Grant("serve", keys.trial_summaries, "TrialSummary on request"),
             Grant("token", keys.alive("assist", keys.device_id), "assist online"),
             Grant("observe", keys.alive_any("learner"), "a learner (re)appearing"),
         )
@@ -155,11 +155,11 @@ def role_grants(role: str, keys: Keys) -> tuple[Grant, ...]:
             Grant("subscribe", keys.all_devices("session"), "trial events"),
             Grant("subscribe", keys.all_devices("state"), "telemetry streams"),
             Grant("subscribe", f"{p}/assist/*/status", "assist status"),
-            Grant("subscribe", f"{p}/assist/*/status/performance", "per-trial summaries"),
+            Grant("subscribe", keys.all_trial_summaries, "per-trial summaries"),
             Grant("subscribe", keys.learner_recordings, "recordings stored / refused"),
             Grant("query", keys.all_devices("control"), "start/stop trial, estop, rearm, status"),
             Grant("query", keys.learner_control, "train / promote / roll back / recordings"),
-            Grant("query", f"{p}/assist/*/status/performance", "a missed per-trial summary"),
+            Grant("query", keys.all_trial_summaries, "a missed per-trial summary"),
             Grant("observe", f"{p}/alive/**", "who is online"),
         )
     raise ValueError(f"role {role!r} must be one of {ROLES}")

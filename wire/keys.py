@@ -10,6 +10,7 @@ Layout (``{p}`` = prefix, default ``rehab``; ``{dev}`` = device id)::
     {p}/device/{dev}/control             queryable: ControlRequest -> ControlReply
     {p}/device/{dev}/trial/{trial_id}    queryable: TrialRecord (device-side record of a trial)
     {p}/assist/{dev}/status              ServiceStatus of the assist service for that device
+    {p}/assist/{dev}/status/performance  TrialSummary when a trial ends; queryable (?trial_id=N)
     {p}/models/{task}/current            ModelAnnouncement (latest version of the task's model)
     {p}/models/{task}/versions/{model_id}  queryable: ModelBlob
     {p}/learner/control                  queryable: ControlRequest -> ControlReply
@@ -122,6 +123,16 @@ class Keys:
         if self.device_id is None:
             raise InvalidIdError("assist_status needs a device_id")
         return f"{self.prefix}/assist/{self.device_id}/status"
+
+    @property
+    def trial_summaries(self) -> str:
+        """TrialSummary of each trial the assist for this device measured (also its queryable)."""
+        return f"{self.assist_status}/performance"
+
+    @property
+    def all_trial_summaries(self) -> str:
+        """``{prefix}/assist/*/status/performance``: every assist's trial summaries."""
+        return f"{self.prefix}/assist/*/status/performance"
 
     # -- any device ----------------------------------------------------------------------
     def all_devices(self, leaf: str) -> str:

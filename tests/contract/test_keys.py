@@ -18,6 +18,8 @@ def test_device_keys():
     assert k.trial(12) == "rehab/device/hd2-1/trial/12"
     assert k.trials == "rehab/device/hd2-1/trial/*"
     assert k.assist_status == "rehab/assist/hd2-1/status"
+    assert k.trial_summaries == "rehab/assist/hd2-1/status/performance"
+    assert k.all_trial_summaries == Keys().all_trial_summaries == "rehab/assist/*/status/performance"
     assert k.all_devices("session") == "rehab/device/*/session"
 
 

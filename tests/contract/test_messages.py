@@ -24,6 +24,7 @@ from wire import (
     StateBatch,
     StateFlags,
     TrialRecord,
+    TrialSummary,
     decode,
     encode,
     encode_batch,
@@ -74,6 +75,11 @@ SAMPLES = [
                 person="p", phase="demonstration", assist=False, rate_hz=100.0,
                 columns=("t", "x"), n_rows=2, data=b"\x00" * 32, complete=True,
                 metrics={"success": True}),
+    TrialSummary(seq=4, stamp_ns=5, instance="assist-hd2-1", trial_id=3, session_id="s-1",
+                 task="door", assist=True, controller="adaptive", model_version=2,
+                 model_id="ab12cd", samples=4000, force_rmse_n=0.8, in_band_fraction=0.9,
+                 patient_force_rmse_n=None, patient_in_band_fraction=None, mean_assist_n=1.5,
+                 peak_assist_n=4.0, patient_share=0.6),
 ]  # fmt: skip
 
 
@@ -303,7 +309,7 @@ def test_model_announcement_requires_hex_id():
 
 
 def test_trial_record_checks_data_size_and_gives_rows():
-    rec = SAMPLES[-1]
+    rec = next(m for m in SAMPLES if type(m) is TrialRecord)
     assert rec.rows().shape == (2, 2)
     with pytest.raises(DecodeError) as info:
         decode(_map_of(rec, n_rows=3), TrialRecord)

@@ -27,7 +27,8 @@ CORES = [
     "clinic.state_machine", "clinic.telemetry", "clinic.tasks",
     "simulator.tasks", "simulator.people",
     "wire.messages", "wire.codec", "wire.state_batch", "wire.flags", "wire.keys", "wire.tasks",
-    "wire.model_signing",
+    "wire.model_signing", "wire.map_codec", "wire.command", "wire.device_messages",
+    "wire.model_messages", "wire.service_messages", "wire.decode_counters",
     # The role table imports without zenoh; expanding it into the router's ACL asks zenoh's own
     # KeyExpr whether two key expressions intersect (one definition of zenoh's semantics, not a
     # copy of it), which only the router and its tests do.
