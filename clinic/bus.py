@@ -35,6 +35,8 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol, runtime_checkable
 
+from wire.tasks import DEFAULT_CONTROLLER
+
 __all__ = [
     "BusError", "UnknownDevice", "DeviceUnavailable", "Refused", "UnknownModel", "BusTimeout",
     "RecordingPending",
@@ -104,7 +106,7 @@ class TrialRequest:
 
     trial_id: str
     session_id: str
-    task: str  # "door" | "cake"
+    task: str  # a name of the task catalogue, wire.tasks.TASK_NAMES
     kind: Literal["demonstration", "reproduction"]
     #: Simulator person preset ("therapist", "patient-1", "patient-2", "healthy", ...).
     person: str
@@ -117,8 +119,8 @@ class TrialRequest:
     #: Simulator seed (None: the device picks); recorded with the trial.
     seed: int | None = None
     parameters: dict[str, Any] = field(default_factory=dict)
-    #: Assist control law: "adaptive" (the paper's adaptive PID) or "fixed" (fixed-gain baseline).
-    controller: str = "adaptive"
+    #: Assist control law, one of wire.tasks.CONTROLLERS (the adaptive PID or the fixed-gain baseline).
+    controller: str = DEFAULT_CONTROLLER
 
 
 @dataclass(frozen=True)

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 from typing import Any
 
+from clinic.tasks import TASKS
+
 __all__ = ["session_bundle", "SYSTEM"]
 
 SYSTEM = "urn:rehab-lfd"
 _PROCEDURE_STATUS = {"completed": "completed", "aborted": "stopped", "created": "preparation"}
 _OBSERVATION_STATUS = {"finished": "final", "running": "preliminary"}
-_TASK_TEXT = {"door": "Robot-assisted rehabilitation: door opening",
-              "cake": "Robot-assisted rehabilitation: cake cutting"}
+# "Robot-assisted rehabilitation: door opening", ...: from the clinic's task catalogue's titles.
+_TASK_TEXT = {task_id: f"Robot-assisted rehabilitation: {task.title.lower()}"
+              for task_id, task in TASKS.items()}
 
 
 def _unit(metric: str) -> tuple[str, str]:

@@ -45,6 +45,7 @@ from clinic.db import Database
 from clinic.errors import Conflict, Invalid, NotFound, Unavailable
 from clinic.repositories import JobRepo, ModelCacheRepo, PeopleRepo, SessionRepo, TrialRepo
 from clinic.tasks import TASKS, validate_parameters
+from wire.tasks import DEFAULT_CONTROLLER
 
 __all__ = ["SessionService", "utc_now", "DEFAULT_DEVICE_LOST_DEADLINE_S"]
 
@@ -219,7 +220,7 @@ class SessionService:
                 raise Conflict(f"device {session['device_id']!r} is busy with trial "
                                f"{busy[0]['trial_id']} of session {busy[0]['session_id']}")
             assist = bool(body.get("assist", False)) and kind is sm.TrialKind.REPRODUCTION
-            controller = str(body.get("controller") or "adaptive") if assist else None
+            controller = str(body.get("controller") or DEFAULT_CONTROLLER) if assist else None
             trial = {"trial_id": trial_id, "session_id": session_id, "kind": kind.value,
                      "person": body["person"], "impairment": body.get("impairment"),
                      "assist": assist, "model_version": session["model_version"] if assist else None,
@@ -234,7 +235,7 @@ class SessionService:
             person=trial["person"], impairment=trial["impairment"], assist=assist,
             model_version=trial["model_version"], duration_s=session["parameters"].get("duration_s"),
             seed=trial["seed"], parameters=session["parameters"],
-            controller=controller or "adaptive")
+            controller=controller or DEFAULT_CONTROLLER)
         try:
             if kind is sm.TrialKind.DEMONSTRATION:
                 self.bus.start_recording(session["device_id"], session_id, trial_id)

@@ -13,7 +13,8 @@ package) and the assist's estimate; the simulator builds its simulated therapist
 
 Who reads it: ``simulator.tasks`` (each task class's name, axes and time limit),
 ``simulator.people`` (the therapist's Γ, Ψ), the learner's training specs (``learner.main``),
-the gateway's trial checks and the clinic's task list (``clinic.tasks``). The task *physics*
+the gateway's trial checks, the clinic's task list (``clinic.tasks``) and its REST schemas
+(``clinic.api.schemas``: the task and controller names a request may give). The task *physics*
 (what the robot renders, how a trial is judged) is ``simulator.tasks``'s, which the gateway also
 renders on a real HD2.
 """
@@ -23,7 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = [
-    "CONTROLLERS", "HAND_DAMPING_N_S_M", "HAND_STIFFNESS_N_M", "TASKS", "TASK_NAMES", "TaskSpec",
+    "CONTROLLER_LAWS", "CONTROLLERS", "DEFAULT_CONTROLLER", "HAND_DAMPING_N_S_M", "HAND_STIFFNESS_N_M", "TASKS", "TASK_NAMES", "TaskSpec",
 ]  # fmt: skip
 
 #: Γ of eq. 2, N/m on each axis: the nominal therapist's spring array (the paper's pre-selected
@@ -32,9 +33,15 @@ HAND_STIFFNESS_N_M = 200.0
 #: Ψ of eq. 2, N·s/m on each axis: the nominal therapist arm damper's mean.
 HAND_DAMPING_N_S_M = 10.0
 
-#: The assist's control laws a trial may ask for: the paper's adaptive PID, or the same PID with
-#: fixed gains (the baseline it is compared with).
-CONTROLLERS: tuple[str, ...] = ("adaptive", "fixed")
+#: The assist's control laws a trial may ask for, with what each is for a clinician: the paper's
+#: adaptive PID, or the same PID with fixed gains (the baseline it is compared with).
+CONTROLLER_LAWS: dict[str, str] = {
+    "adaptive": "the adaptive PID",
+    "fixed": "the fixed-gain baseline, for comparison",
+}
+CONTROLLERS: tuple[str, ...] = tuple(CONTROLLER_LAWS)
+#: The law of a trial that names none.
+DEFAULT_CONTROLLER = "adaptive"
 
 
 @dataclass(frozen=True)

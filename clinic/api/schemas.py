@@ -12,13 +12,18 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from clinic.security import MAX_ROTATION_GRACE_S, MAX_TOKEN_LIFETIME_S, MIN_TOKEN_LIFETIME_S, Role
 from clinic.state_machine import SessionState, TrialKind, TrialStatus
+from wire.tasks import CONTROLLER_LAWS, CONTROLLERS, DEFAULT_CONTROLLER, TASK_NAMES
 
 PATIENT_ID = r"^P-[0-9]{3,12}$"
 THERAPIST_ID = r"^T-[0-9]{3,12}$"
 DEVICE_ID = r"^[a-z0-9][a-z0-9_-]{0,62}$"
 PERSON_PRESET = r"^[a-z][a-z0-9-]{0,31}$"
 OPAQUE_ID = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
-TaskId = Literal["door", "cake"]
+# The names a request may give are the task catalogue's (wire/tasks.py), not a copy of them.
+TaskId = Literal[TASK_NAMES]  # type: ignore[valid-type]
+ControllerName = Literal[CONTROLLERS]  # type: ignore[valid-type]
+_CONTROLLER_HELP = " or ".join(f"{name!r} ({law})" for name, law in CONTROLLER_LAWS.items())
+_CONTROLLER_NAMES = " | ".join(map(repr, CONTROLLERS))
 
 PatientId = Annotated[str, Field(pattern=PATIENT_ID, examples=["P-001"],
                                  description="Pseudonymous patient id: 'P-' and 3-12 digits.")]
@@ -153,9 +158,8 @@ class ReproductionCreate(_Request):
     impairment: float | None = Field(None, ge=0.0, le=1.0,
                                      description="Impairment level 0..1; null = the preset's own.")
     assist: bool = Field(True, description="Assistance from the session's model on/off.")
-    controller: Literal["adaptive", "fixed"] = Field(
-        "adaptive", description="Assist control law when assist is on: 'adaptive' (the adaptive "
-                                "PID) or 'fixed' (the fixed-gain baseline, for comparison).")
+    controller: ControllerName = Field(
+        DEFAULT_CONTROLLER, description=f"Assist control law when assist is on: {_CONTROLLER_HELP}.")
     seed: int | None = Field(None, ge=0, le=2**31 - 1, description="Simulator seed.")
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
@@ -186,7 +190,7 @@ class TrialPublic(BaseModel):
     person: str
     impairment: float | None
     assist: bool
-    controller: str | None = Field(None, description="Assist control law ('adaptive' | 'fixed'); "
+    controller: str | None = Field(None, description=f"Assist control law ({_CONTROLLER_NAMES}); "
                                                      "null without assist.")
     model_version: str | None
     device_id: str

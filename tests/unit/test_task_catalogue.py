@@ -74,3 +74,22 @@ def test_the_controllers_a_trial_may_ask_for_are_listed_once():
     from gateway import trials
 
     assert trials.CONTROLLERS is wire_mapping.CONTROLLERS is catalogue.CONTROLLERS == CONTROLLERS
+
+
+def test_the_rest_schemas_offer_the_catalogue_s_tasks_and_controllers():
+    """A task or control law added to the catalogue is one a REST request may name, and no other."""
+    import typing
+
+    from clinic.api.schemas import ReproductionCreate, SessionCreate, TaskId
+
+    assert typing.get_args(TaskId) == TASK_NAMES
+    assert SessionCreate.model_json_schema()["properties"]["task"]["enum"] == list(TASK_NAMES)
+    controller = ReproductionCreate.model_json_schema()["properties"]["controller"]
+    assert controller["enum"] == list(CONTROLLERS) and controller["default"] == catalogue.DEFAULT_CONTROLLER
+    assert all(law in controller["description"] for law in catalogue.CONTROLLER_LAWS.values())
+
+
+def test_the_fhir_export_names_every_catalogue_task():
+    from clinic.fhir import _TASK_TEXT
+
+    assert set(_TASK_TEXT) == set(TASK_NAMES)
