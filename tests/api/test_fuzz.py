@@ -46,10 +46,17 @@ CALLS = {"n": 0, "by_status": {}}
 
 
 @pytest.fixture(scope="module")
-def live_url():
+def live_url(request):
     server = LiveServer(APP).start()
     yield server.url
     server.stop()
+    # How much the fuzz sent, once its last case has run (whatever the tests' order); under
+    # pytest-xdist a worker has no terminal and each worker's share is not worth a line.
+    plugins = request.config.pluginmanager
+    terminal, capture = plugins.get_plugin("terminalreporter"), plugins.get_plugin("capturemanager")
+    if terminal is not None and capture is not None and CALLS["n"]:
+        with capture.global_and_fixture_disabled():
+            terminal.write_line(f"fuzz: {CALLS['n']} requests, statuses {sorted(CALLS['by_status'].items())}")
 
 
 @pytest.mark.filterwarnings("ignore")
@@ -73,9 +80,3 @@ def test_openapi_documents_errors_and_summaries():
     assert "hardware emergency stop is outside all software" in doc["info"]["description"]
     stop = doc["paths"]["/devices/{device_id}/protective-stop"]["post"]
     assert "hardware emergency stop" in stop["description"]
-
-
-def test_zz_fuzz_report(capsys):
-    """Prints how many requests the fuzz sent (runs after the parametrized fuzz)."""
-    with capsys.disabled():
-        print(f"\nfuzz: {CALLS['n']} requests, statuses {sorted(CALLS['by_status'].items())}")
