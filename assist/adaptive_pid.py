@@ -25,8 +25,9 @@ How the variability enters is ``coupling``:
     stay 2σ short for the whole trial: a task held at the band's edge, e.g. a door 0.3 N short
     of the therapist's hold force, is never done). It is driven only as the patient's own error
     leaves the band and forgets, at the leak rate, while the patient alone is inside it;
-  - the band has a width in time too: the therapist's force is looked up at the patient's
-    progress along the therapist's mean hand path, up to ``lag_tolerance_s`` behind the clock
+  - optionally (``lag_tolerance_s`` > 0, ``PROGRESS_BAND``) the band has a width in time: the
+    therapist's force is looked up at the patient's progress along the therapist's mean hand
+    path, up to ``lag_tolerance_s`` behind the clock
     (:class:`learner.time_reference.ProgressClock`, applied by ``assist.controller``): a
     patient a little behind the therapist's schedule is compared with where they are, not
     pushed toward where the therapist already was (on the cake that push pointed the knife
@@ -73,7 +74,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["COUPLINGS", "PidGains", "AdaptivePidSettings", "AdaptivePid", "PidTerms"]
+__all__ = ["COUPLINGS", "PROGRESS_BAND", "PidGains", "AdaptivePidSettings", "AdaptivePid", "PidTerms"]
 
 #: How the therapist's variability enters the law (module doc).
 COUPLINGS = ("band", "gains")
@@ -113,7 +114,9 @@ class AdaptivePidSettings:
     rate (1/s) at the band's centre, ``recentre_per_s`` the slow integral gain (1/s) on the error
     to the mean, ``error_filter_s`` the time constant of the patient error its proportional term
     sees, ``lag_tolerance_s`` how far behind the clock the patient's progress may index the
-    reference (0: the clock alone, the band law before it).
+    reference (0, the default: the clock alone). ``PROGRESS_BAND`` is the band law with a width
+    in time (0.5 s, recentring 1.5/s): it leaves the cake's patients more of the work but left a
+    door patient without help on a wide (K = 2) door band (docs/METHOD.md, issue 14).
     """
 
     gains: PidGains = field(default_factory=PidGains)
@@ -122,9 +125,9 @@ class AdaptivePidSettings:
     form: str = "sigma"
     band_sigmas: float = 2.0
     leak_per_s: float = 5.0
-    recentre_per_s: float = 1.5
+    recentre_per_s: float = 3.0
     error_filter_s: float = 0.03
-    lag_tolerance_s: float = 0.5
+    lag_tolerance_s: float = 0.0
     derivative_filter_s: float = 0.05
     integral_limit_n: float = 8.0
     force_limit_n: float = 12.0
@@ -149,6 +152,10 @@ class AdaptivePidSettings:
     def uses_band(self) -> bool:
         """True when the law measures the error to the band (adaptive, band coupling)."""
         return self.adaptive and self.coupling == "band"
+
+
+#: The band law with a width in time (issue 14; module doc), an option, not the default.
+PROGRESS_BAND = AdaptivePidSettings(lag_tolerance_s=0.5, recentre_per_s=1.5)
 
 
 @dataclass(frozen=True)

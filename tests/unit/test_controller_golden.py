@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from assist.adaptive_pid import AdaptivePidSettings
+from assist.adaptive_pid import PROGRESS_BAND, AdaptivePidSettings
 from assist.controller import AssistController, AssistLaw, PreparedModel
 from assist.performance import TrialPerformance
 from learner.impedance_model import ImpedanceModel
@@ -54,8 +54,8 @@ def _rows(p_axes: tuple[int, ...], n: int = 800) -> list[list[float]]:
     return rows
 
 
-# The band law as the values were recorded: the clock reference alone and recentring at 3/s
-# (issue 14 then gave the band a width in time and halved the recentring: the last test).
+# The band law as the values were recorded (and the default): the clock reference alone and
+# recentring at 3/s (PROGRESS_BAND, the band with a width in time, is the last test).
 CLOCK_BAND = AdaptivePidSettings(recentre_per_s=3.0, lag_tolerance_s=0.0)
 
 SCENARIOS = {
@@ -150,10 +150,10 @@ def test_the_batch_driver_reproduces_the_golden_values(name, batch_size):
 
 
 @pytest.mark.parametrize("axes", [(0,), (0, 1)])
-def test_the_batch_driver_is_the_per_sample_step_under_the_default_law(axes):
-    """The default band law reads the reference at the patient's progress (a stateful clock):
-    both drivers give the same outputs, sample for sample."""
-    SCENARIOS["default"] = (axes, AdaptivePidSettings(), AssistLaw(), True)
+def test_the_batch_driver_is_the_per_sample_step_under_the_band_law_with_a_width_in_time(axes):
+    """PROGRESS_BAND reads the reference at the patient's progress (a stateful clock): both
+    drivers give the same outputs, sample for sample."""
+    SCENARIOS["default"] = (axes, PROGRESS_BAND, AssistLaw(), True)
     try:
         single = scenario_outputs("default", batch=False)
         for batch_size in (4, 64):
