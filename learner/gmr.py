@@ -235,7 +235,8 @@ def marginal_force(weights, means, covariances, p: int) -> tuple[np.ndarray, np.
     """Mean (p,) and total covariance (p, p) of r under the whole mixture, ignoring the inputs."""
     w, mu, cov = check_mixture(weights, means, covariances, p)
     mean, total = condition(w, mu, cov, range(p), ()).moments(np.empty((1, 0)))
-    return mean[0], 0.5 * (total[0] + total[0].T)
+    # An array of its own, not a row of a (1, p) one: the 1 kHz predictor adds it every query.
+    return mean[0].copy(), 0.5 * (total[0] + total[0].T)
 
 
 class AppendixSolution(NamedTuple):
