@@ -244,8 +244,10 @@ class ClinicBus(Protocol):
     def start_trial(self, device_id: str, request: TrialRequest) -> TrialRef:
         """Ask the device to run a trial; raises DeviceUnavailable, Refused."""
 
-    def stop_trial(self, device_id: str, trial_id: str) -> None:
-        """Stop a running trial (its TrialEnded still arrives, outcome 'stopped')."""
+    def stop_trial(self, device_id: str, trial_id: str, device_trial_id: int | None = None) -> None:
+        """Stop a running trial (its TrialEnded still arrives, outcome 'stopped'). The device
+        stops only the trial of that number (``device_trial_id``, else the one this bus knows):
+        never another that started since."""
 
     def protective_stop(self, device_id: str) -> DeviceInfo:
         """Software protective stop: zero assistance, hold; running trial ends 'aborted'."""

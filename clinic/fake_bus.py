@@ -131,7 +131,7 @@ class FakeBus:
         if trial_id in self.trials:
             self.finish_trial(trial_id)
 
-    def stop_trial(self, device_id: str, trial_id: str) -> None:
+    def stop_trial(self, device_id: str, trial_id: str, device_trial_id: int | None = None) -> None:
         self.calls.append(("stop_trial", trial_id))
         if trial_id in self.trials:
             self.finish_trial(trial_id, outcome="stopped", reason="stopped on request", metrics={})

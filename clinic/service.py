@@ -279,7 +279,7 @@ class SessionService:
         if trial["status"] != sm.TrialStatus.RUNNING:
             raise Conflict(f"trial {trial_id} is not running (status '{trial['status']}')")
         try:
-            self.bus.stop_trial(trial["device_id"], trial_id)
+            self.bus.stop_trial(trial["device_id"], trial_id, trial.get("device_trial_id"))
         except busmod.BusError as exc:
             raise bus_error(exc) from None
         return self.trial(trial_id)
@@ -464,7 +464,8 @@ class SessionService:
             forget(trial_id)
         if decision is sm.Reconciliation.INTERRUPTED:
             # the device may come back still running it: ask it to stop (quietly: it is offline)
-            self._events.submit(self._stop_quietly, trial["device_id"], trial_id)
+            self._events.submit(self._stop_quietly, trial["device_id"], trial_id,
+                                trial.get("device_trial_id"))  # fmt: skip
 
     def recover_after_restart(self) -> list[dict]:
         """Abort trials left running by a previous process (see the module docstring)."""
@@ -474,12 +475,13 @@ class SessionService:
                 TrialRepo(conn).end(trial["trial_id"], sm.TrialStatus.ABORTED.value,
                                     "service restarted", {}, self.clock())
         for trial in left:
-            self._events.submit(self._stop_quietly, trial["device_id"], trial["trial_id"])
+            self._events.submit(self._stop_quietly, trial["device_id"], trial["trial_id"],
+                                trial.get("device_trial_id"))  # fmt: skip
         return left
 
-    def _stop_quietly(self, device_id: str, trial_id: str) -> None:
+    def _stop_quietly(self, device_id: str, trial_id: str, device_trial_id: int | None = None) -> None:
         try:
-            self.bus.stop_trial(device_id, trial_id)
+            self.bus.stop_trial(device_id, trial_id, device_trial_id)
         except busmod.BusError as exc:
             log.warning("could not stop recovered trial %s on %s: %s", trial_id, device_id, exc)
 
@@ -611,7 +613,7 @@ class SessionService:
                                      ended_at=self.clock(), last_error=reason)
             row = SessionRepo(conn).get(session_id)
         for trial in running:
-            self._stop_quietly(trial["device_id"], trial["trial_id"])
+            self._stop_quietly(trial["device_id"], trial["trial_id"], trial.get("device_trial_id"))
         return row
 
     # ---------------------------------------------------------------- export

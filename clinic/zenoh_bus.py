@@ -473,14 +473,19 @@ class ZenohBus:
         return busmod.TrialRef(device_id=device_id, trial_id=request.trial_id,
                                started_ns=time.time_ns(), device_trial_id=number)
 
-    def stop_trial(self, device_id: str, trial_id: str) -> None:
+    def stop_trial(self, device_id: str, trial_id: str, device_trial_id: int | None = None) -> None:
         with self._lock:
             trial = self._trials.get(trial_id)
+        if device_trial_id is None and trial is not None:
+            device_trial_id = trial.device_trial_id
         info = self.device_status(device_id)
         if trial is not None and trial.device_trial_id is not None and \
                 info.current_trial_id not in (trial_id, None) and info.online:
             return  # the device runs another trial now: this one has ended already
-        self._control(device_id, "stop_trial", {})
+        # Named by its number when known, so the device ignores a stop that reaches it after
+        # it has moved on (unknown only if the start's reply never came: then the running one).
+        params = {} if device_trial_id is None else {"trial_id": int(device_trial_id)}
+        self._control(device_id, "stop_trial", params)
 
     def protective_stop(self, device_id: str) -> busmod.DeviceInfo:
         result = self._control(device_id, "estop", {"reason": "protective stop (REST)"})

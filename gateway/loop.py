@@ -155,10 +155,9 @@ class GatewayCore:
                 raise TrialError(f"estop latched, but the request was malformed: "
                                  f"reason must be a str of <= 256 chars; unknown {bad}")  # fmt: skip
             return {"estop_latched": True}
-        _reject_params(op, params)
         if op == "stop_trial":
-            log = self._end_trial("stopped")
-            return {"trial_id": log.trial_id if log else 0, "stopped": log is not None}
+            return self._stop_trial(params)
+        _reject_params(op, params)
         if op == "rearm":
             if self.trials.current is not None:
                 raise TrialError("rearm refused: a trial is running")
@@ -166,6 +165,20 @@ class GatewayCore:
         raise TrialError(f"unknown op {op!r}")
 
     # -- trials ---------------------------------------------------------------------------
+    def _stop_trial(self, params: dict) -> dict:
+        """Stop the running trial; with ``trial_id``, only if it is that one. A stop sent late
+        (a REST service restarted and stopping what it left running, after the device has moved
+        on to a new trial) must not end a trial it was not meant for."""
+        bad = _unknown_params(params, ("trial_id",))
+        wanted = params.get("trial_id")
+        if bad or not (wanted is None or (type(wanted) is int and wanted >= 1)):
+            raise TrialError(f"stop_trial: trial_id must be an int >= 1 (or absent); unknown {bad}")
+        current = self.trials.current
+        if wanted is not None and (current is None or current.trial_id != wanted):
+            return {"trial_id": current.trial_id if current else 0, "stopped": False}
+        log = self._end_trial("stopped")
+        return {"trial_id": log.trial_id if log else 0, "stopped": log is not None}
+
     def _start_trial(self, params: TrialParams) -> dict:
         if self.trials.current is not None:
             raise TrialError(f"trial {self.trials.current.trial_id} is running; stop it first")

@@ -217,6 +217,9 @@ BAD_REQUESTS = [
     ("start_trial", {"task": "spring", "bogus": 1}),
     ("start_trial", ["task", "spring"]),
     ("stop_trial", {"now": True}),
+    ("stop_trial", {"trial_id": "1"}),
+    ("stop_trial", {"trial_id": True}),
+    ("stop_trial", {"trial_id": 0}),
     ("rearm", {"force": 1}),
     ("estop", {"reason": 5}),
     ("fly", {}),
@@ -253,6 +256,24 @@ def test_estop_is_latched_before_a_start_queued_in_the_same_cycle():
     rearmed = core.submit("rearm", {})
     core.cycle()
     assert rearmed.get_nowait()["rearmed"] and core.trials.current is None
+
+
+def test_a_stop_naming_another_trial_leaves_the_running_one_alone():
+    """A REST service restarted after a trial ended on its own sends the stop of the trial it
+    left running late, when the device already runs the next one: that one must go on."""
+    core, dev, states, events = make_core()
+    assert start(core)["trial_id"] == 1
+    answer = core.submit("stop_trial", {"trial_id": 1})
+    core.cycle()
+    assert answer.get_nowait() == {"trial_id": 1, "stopped": True}
+    assert start(core)["trial_id"] == 2
+    late = core.submit("stop_trial", {"trial_id": 1})  # the stop of trial 1, arriving late
+    core.cycle()
+    assert late.get_nowait() == {"trial_id": 2, "stopped": False}
+    assert core.trials.current is not None and core.trials.current.trial_id == 2
+    unnamed = core.submit("stop_trial", {})  # no number: whatever runs (the REST stop button)
+    core.cycle()
+    assert unnamed.get_nowait() == {"trial_id": 2, "stopped": True} and core.trials.current is None
 
 
 def test_estop_ends_the_running_trial_and_a_later_rearm_cannot_resume_it():
