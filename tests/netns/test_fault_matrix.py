@@ -149,7 +149,7 @@ def test_partition_of_the_device_link_mid_trial(clinic, rest_session):
     assisted trial — nothing restarted."""
     sid = rest_session
     trial = clinic.post(f"/sessions/{sid}/reproductions", {"person": "patient-1", "assist": True,
-                                                           "seed": 3})  # fmt: skip
+                                                           "controller": "fixed", "seed": 3})  # fmt: skip
     number = trial["device_trial_id"]
     started = time.monotonic()
     # the newest state across the link before the partition, with a substantial assist
@@ -191,7 +191,7 @@ def test_partition_of_the_device_link_mid_trial(clinic, rest_session):
     assert clinic.group.dead() == [], "a service died"
 
     again = clinic.post(f"/sessions/{sid}/reproductions", {"person": "patient-1", "assist": True,
-                                                           "seed": 4})  # fmt: skip
+                                                           "controller": "fixed", "seed": 4})  # fmt: skip
     wait_assisted(clinic, again["device_trial_id"])
     done = rest_trial_ended(clinic, again["trial_id"], 30)
     rows, _ = rows_of(clinic, again["device_trial_id"])
@@ -210,7 +210,7 @@ def test_a_partition_shorter_than_the_lease_is_a_blip(clinic, rest_session):
     sid = rest_session
     before = clinic.device_link.stats()
     trial = clinic.post(f"/sessions/{sid}/reproductions", {"person": "patient-1", "assist": True,
-                                                           "seed": 6})  # fmt: skip
+                                                           "controller": "fixed", "seed": 6})  # fmt: skip
     number = trial["device_trial_id"]
     seen = wait_assisted(clinic, number, min_assist_n=1.0, timeout_s=3.0)
     t_partition = clinic.device_link.partition()
