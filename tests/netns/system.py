@@ -74,6 +74,7 @@ class Watch:
     def __init__(self, session) -> None:
         self._raw: deque[bytes] = deque(maxlen=20_000)  # ~80 s of 250 Hz messages
         self.received = 0  # state messages ever received (the deque stops growing when full)
+        self._flag_scans: dict[tuple, int | bool] = {}  # flagged_since: scanned up to / found
         self.events: list[SessionEvent] = []
         self.status: list[DeviceStatus] = []
         self.assist: list[ServiceStatus] = []
@@ -108,6 +109,25 @@ class Watch:
                 s = batch.states()[-1]
                 return s.seq, s.device_time_s, s.trial_id, s.assist_force_n, s.flags
         return None
+
+    def flagged_since(self, n0: int, trial_id: int, flag: int) -> bool:
+        """True if a sample of ``trial_id`` with ``flag`` arrived in a state message after the
+        first ``n0`` (a latch over the window: polling ``last_state`` can miss it). Each call
+        decodes only the messages that came since the previous call with the same question."""
+        key = (n0, trial_id, flag)
+        if self._flag_scans.get(key) is True:
+            return True
+        received = self.received  # before the copy: a message arriving between is re-read, never skipped
+        raws = list(self._raw)
+        first = max(n0, self._flag_scans.get(key, n0), received - len(raws))
+        for raw in raws[first - (received - len(raws)):]:
+            batch = self.counters.try_decode(raw, StateBatch)
+            if batch is not None and batch.trial_id == trial_id and any(
+                    s.trial_id == trial_id and s.flags & flag for s in batch.states()):  # fmt: skip
+                self._flag_scans[key] = True
+                return True
+        self._flag_scans[key] = received
+        return False
 
     def ended(self, trial_id: int) -> SessionEvent | None:
         return next((e for e in reversed(self.events)

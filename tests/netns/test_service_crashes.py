@@ -281,18 +281,29 @@ def flows_resumed(clinic, since: float, trial_id: int | None = None, but: str = 
     """Seconds from ``since`` (the router listening) until: a new state reached the test (gateway
     -> router -> a client), the REST service sees the device online, the learner is alive; and,
     with ``trial_id``, a state of that trial whose cycle took a fresh command (gateway -> router
-    -> assist -> router -> gateway)."""
+    -> assist -> router -> gateway). All watched at once, each timed when first seen: waited one
+    after another, a slow learner let the (6 s, ends-on-success) trial finish before its
+    commands were looked for, and the test failed in CI although they had resumed."""
     watch, n0 = clinic.watch, clinic.watch.n_states()
     waits = {"state": lambda: watch.n_states() > n0,
              "device online (REST)": lambda: clinic.get(f"/devices/{DEVICE}")["online"],
              "learner alive": lambda: learner_alive(clinic)}  # fmt: skip
     if trial_id is not None:
-        waits["command taken"] = lambda: (s := watch.last_state()) and s[2] == trial_id and s[4] & _TAKEN
-    out = {}
-    for what, ready in waits.items():
-        wait_until(ready, 30, f"{what} after the router's restart", poll_s=0.01,
+        waits["command taken"] = lambda: watch.flagged_since(n0, trial_id, _TAKEN)
+    out: dict[str, float] = {}
+
+    def all_seen() -> bool:
+        for what, ready in waits.items():
+            if what not in out and ready():
+                out[what] = time.monotonic() - since
+        return len(out) == len(waits)
+
+    try:
+        wait_until(all_seen, 30, "every flow after the router's restart", poll_s=0.005,
                    check=lambda: clinic.check(but=but))  # fmt: skip
-        out[what] = time.monotonic() - since
+    except TimeoutError as exc:
+        missing = sorted(set(waits) - set(out))
+        raise TimeoutError(f"{exc}; not seen: {missing}; seen: {out}") from None
     return out
 
 

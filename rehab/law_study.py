@@ -1,0 +1,178 @@
+"""The assistance law, studied offline: the quick (or full) demo's reproduction phase in one
+process, on real MuJoCo physics, with any ``AdaptivePidSettings`` override (issue 14).
+
+    python -m rehab.law_study door|cake [--full] [key=value ...]
+
+e.g. ``python -m rehab.law_study cake lag_tolerance_s=0.5 recentre_per_s=1.5``. Same seeds and
+plans as ``rehab demo`` (door base seed 1, cake 2; demonstrations seed·1000+i; reproduction k:
+seed·1000+500+k, the fixed-gain trial on the adaptive trial's seed), the assist's real
+controller fed 4-sample batches one stream period late, trials ending on success (checked every
+100 ms as the gateway does); measures and claims computed by ``rehab.report`` as the demo's
+report computes them. No bus, no second process: what it shows is the law, not the path to the
+hand (the live demo is the evidence for that). docs/METHOD.md quotes its figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import time
+from dataclasses import fields, replace
+
+import numpy as np
+
+from assist.adaptive_pid import AdaptivePidSettings
+from assist.controller import AssistController, AssistLaw, PreparedModel
+from assist.performance import TrialPerformance
+from gateway.trials import COLUMNS, assist_measures
+from learner import ImpedanceModel
+from learner.time_reference import TimeReference
+from rehab.report import task_claims, trial_entry
+from simulator.device import SimulatedHD2
+from simulator.episode import _cycle, _Log, _n_steps, _record, generate_demonstrations
+from simulator.people import NOMINAL_DAMPING_N_S_M, NOMINAL_STIFFNESS_N_M, make_person
+from simulator.tasks import make_task
+
+# task -> (base seed, demonstrations, impairment sweep), as rehab demo --quick / the full demo
+QUICK = {"door": (1, 3, (0.0, 0.75)), "cake": (2, 4, (0.0, 0.75))}
+FULL = {"door": (1, 5, (0.0, 0.25, 0.5, 0.75)), "cake": (2, 25, (0.0, 0.25, 0.5, 0.75))}
+
+
+def fit_model(task_name: str, plan: tuple) -> tuple:
+    """(task, prepared model, model, force profile, fit seconds) from the plan's demonstrations."""
+    seed, n, _ = plan
+    task = make_task(task_name)
+    t0 = time.perf_counter()
+    model = ImpedanceModel(random_state=0, min_trials=2).fit(
+        generate_demonstrations(task_name, n_trials=n, seed=seed))
+    fit_s = time.perf_counter() - t0
+    grid = np.linspace(*model.time_range_s_, 400)
+    mean, cov = TimeReference.from_model(model).predict_batch(grid)
+    profile = {"axes": list(task.axes), "time_s": grid.tolist(), "mean_n": mean.tolist(),
+               "std_n": np.sqrt(np.diagonal(cov, axis1=1, axis2=2)).tolist()}
+    prepared = PreparedModel(model, task.axes, NOMINAL_STIFFNESS_N_M, NOMINAL_DAMPING_N_S_M)
+    return task, prepared, model, profile, fit_s
+
+
+def run_trial(task, prepared, person: str | None, seed: int, assist: bool, settings: AdaptivePidSettings,
+              impairment: float | None = None, batch: int = 4, delay: int = 1):  # fmt: skip
+    """One reproduction trial: (TrialRecord, performance summary)."""
+    controller = AssistController(settings, AssistLaw())
+    controller.set_model(prepared)
+    controller.start_trial(1, assist)
+    perf = TrialPerformance()
+    in_flight = collections.deque([(0.0, 0.0, 0.0)] * delay)  # commands on their way back
+    applied = [(0.0, 0.0, 0.0)]
+    count = [0]
+    axes = list(task.axes)
+
+    def assist_fn(reading, t):
+        out = controller.step(1, t, reading.position_m, reading.velocity_m_s, reading.acceleration_m_s2,
+                              reading.force_n, applied[0])  # fmt: skip
+        if out.expected_force_n is not None:
+            perf.add([reading.force_n[a] for a in axes], [applied[0][a] for a in axes],
+                     out.expected_force_n, out.sigma_n)  # fmt: skip
+        count[0] += 1
+        if count[0] % batch == 0:  # one command per state message, applied a period later
+            in_flight.append(out.force_n)
+            applied[0] = in_flight.popleft()
+        return np.array(applied[0])
+
+    who = make_person(person if impairment is None else "patient-1", task, impairment, 0.0, seed)
+    device = SimulatedHD2()
+    device.reset(task, who, seed)
+    n = _n_steps(device, task.time_limit_s)
+    log = _Log(n)
+    for _ in range(n):
+        _cycle(device, task, assist_fn, log)
+        if log.n % 100 == 0 and task.evaluate(log.time_s[:log.n], log.arrays["position_m"][:log.n],
+                                              log.arrays["force_n"][:log.n]).completed:  # fmt: skip
+            break
+    return _record(task, who, seed, log, {"mode": "offline"}), perf.summary()
+
+
+def _entry(rec, perf: dict, profile: dict, person: str, assist: bool, controller: str,
+           impairment: float | None) -> dict:  # fmt: skip
+    rows = np.zeros((rec.time_s.size, len(COLUMNS)))
+    for j, axis in enumerate("xyz"):
+        rows[:, COLUMNS.index(f"assist_force_n_{axis}")] = rec.assist_force_n[:, j]
+    metrics = {**perf, "completed": rec.metrics.completed, "completion_time_s": rec.metrics.completion_time_s,
+               **assist_measures(rows)}  # fmt: skip
+    idx = np.arange(0, rec.time_s.size, 10)  # 100 Hz, as the demo's samples
+    samples = {"time_s": rec.time_s[idx].tolist(), "force_n": rec.force_n[idx].tolist(),
+               "assist_force_n": rec.assist_force_n[idx].tolist(), "position_m": rec.position_m[idx].tolist()}
+    return trial_entry(person, assist, {"trial_id": "offline", "metrics": metrics}, samples, profile,
+                       impairment, controller)  # fmt: skip
+
+
+def experiment(task_name: str, adaptive: AdaptivePidSettings, full: bool = False) -> dict:
+    """The demo's reproduction set for one task: each patient unassisted, adaptive and fixed
+    (same seed), the healthy control, the impairment sweep; with the report's claims."""
+    plan = (FULL if full else QUICK)[task_name]
+    task, prepared, model, profile, fit_s = fit_model(task_name, plan)
+    fixed = replace(adaptive, adaptive=False)
+    seed, _, levels = plan
+    entries, sweep, k = [], [], 0
+
+    def go(person, assist, controller="adaptive", impairment=None):
+        nonlocal k
+        if controller == "fixed":
+            k -= 1  # the fixed-gain trial repeats the adaptive one's seed
+        rec, perf = run_trial(task, prepared, person, seed * 1000 + 500 + k, assist,
+                              fixed if controller == "fixed" else adaptive, impairment)  # fmt: skip
+        k += 1
+        name = f"impairment-{impairment:.2f}" if impairment is not None else person
+        entries.append(_entry(rec, perf, profile, name, assist, controller, impairment))
+        return entries[-1]
+
+    for person in ("patient-1", "patient-2"):
+        go(person, False)
+        go(person, True)
+        go(person, True, "fixed")
+    go("healthy", True)
+    for level in levels:
+        e = go(None, True, impairment=level)
+        sweep.append({"impairment": level, "completed": e["completed"], "mean_assist_n": e["mean_assist_n"],
+                      "peak_assist_n": e["peak_assist_n"], "patient_share": e["patient_share"]})  # fmt: skip
+    return {"task": task_name, "components": int(model.n_components_), "fit_s": fit_s,
+            "entries": entries, "sweep": sweep, "claims": task_claims(entries, sweep)}
+
+
+def _overrides(pairs: list[str]) -> dict:
+    known = {f.name: f.type for f in fields(AdaptivePidSettings)}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in known:
+            raise SystemExit(f"not an AdaptivePidSettings override: {pair!r} (known: {sorted(known)})")
+        out[key] = value.lower() in ("1", "true", "yes") if "bool" in str(known[key]) else float(value)
+    return out
+
+
+def _print(result: dict) -> None:
+    def f(v, d=3):
+        return "  -  " if v is None else f"{v:.{d}f}"
+
+    print(f"\n== {result['task']}: K={result['components']}, fit {result['fit_s']:.2f} s")
+    print(f"  {'person':16s} {'law':8s} done  t(s)   share  mean   in-band inside outside step/ms")
+    for e in result["entries"]:
+        print(f"  {e['person']:16s} {e['controller'] or '-':8s} {'Y' if e['completed'] else 'n'}     "
+              f"{f(e['completion_time_s'], 1):>5s} {f(e['patient_share'])}  {f(e['mean_assist_n'])}  "
+              f"{f(e['in_band_fraction'])}   {f(e['mean_assist_inside_band_n'])}  "
+              f"{f(e['mean_assist_outside_band_n'])}  {f(e['max_assist_step_n'])}")  # fmt: skip
+    for name, claim in result["claims"].items():
+        print(f"  {name}: {'holds' if claim['holds'] else 'DOES NOT HOLD'}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m rehab.law_study", description=__doc__.split("\n\n")[0])
+    parser.add_argument("task", choices=sorted(QUICK))
+    parser.add_argument("overrides", nargs="*", help="AdaptivePidSettings key=value")
+    parser.add_argument("--full", action="store_true", help="the full demo's plan (slower)")
+    args = parser.parse_args(argv)
+    _print(experiment(args.task, replace(AdaptivePidSettings(), **_overrides(args.overrides)), args.full))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
