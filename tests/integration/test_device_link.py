@@ -183,8 +183,12 @@ def test_the_real_assist_closes_the_loop_over_the_link(linked, tmp_path):
             "duration_s": 30.0, "end_on_success": False, "session_id": "s-link"}, 5.0)  # fmt: skip
         wait_for(lambda: check() or _status(api)["commands_applied"] > 100, 30.0, 0.2,
                  "the assist's commands to be applied over the link")  # fmt: skip
-        assisting = [st for st in statuses[-3:] if st is not None]
-        assert assisting and assisting[-1].counters["assisting"]["model_version"] > 0
+        # The assist's status comes ~2 Hz: the newest one may predate the trial (seen in CI:
+        # model_version 0 in a status sent before the start), so wait for one of the trial.
+        wait_for(lambda: check() or any(st is not None and ((st.counters.get("assisting") or {})
+                                                            .get("model_version") or 0) > 0
+                                        for st in statuses[-3:]),
+                 10, 0.1, "an assist status showing the model it assists with")  # fmt: skip
         assert _status(api)["commands_invalid"] == invalid_before
     finally:
         api.close()
