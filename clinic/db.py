@@ -6,9 +6,11 @@ start-up inside one transaction each. A database written by a newer version is r
 
 from __future__ import annotations
 
+import os
+import shutil
 import sqlite3
+import tempfile
 import threading
-import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -130,21 +132,19 @@ class Database:
 
     def __init__(self, path: str) -> None:
         self.path = path
-        self._keepalive: sqlite3.Connection | None = None
+        self._scratch: str | None = None
         if path == ":memory:":
-            # Every connection must see the same in-memory database: shared cache + keep-alive.
-            self._uri = f"file:clinic-{uuid.uuid4().hex}?mode=memory&cache=shared"
-            self._keepalive = sqlite3.connect(self._uri, uri=True, check_same_thread=False)
-        else:
-            self._uri = None
+            # A throwaway file, not SQLite's shared-cache memory database: shared cache takes
+            # table-level locks that fail at once with "database table is locked" (busy_timeout
+            # does not apply) whenever the event thread writes while a request reads. A private
+            # WAL file behaves exactly like production and is removed by close().
+            self._scratch = tempfile.mkdtemp(prefix="clinic-db-")
+            self.path = os.path.join(self._scratch, "clinic.sqlite3")
         self._migrate_lock = threading.Lock()
 
     def _open(self) -> sqlite3.Connection:
         try:
-            if self._uri is not None:
-                conn = sqlite3.connect(self._uri, uri=True, isolation_level=None, timeout=10)
-            else:
-                conn = sqlite3.connect(self.path, isolation_level=None, timeout=10)
+            conn = sqlite3.connect(self.path, isolation_level=None, timeout=10)
         except sqlite3.Error as exc:
             raise DatabaseError(f"cannot open database {self.path!r}: {exc}") from exc
         conn.row_factory = sqlite3.Row
@@ -176,10 +176,9 @@ class Database:
     def migrate(self) -> int:
         """Bring the schema up to :data:`SCHEMA_VERSION`; returns the version found before."""
         with self._migrate_lock, self.connect() as conn:
-            if self._uri is None:
-                mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
-                if mode.lower() != "wal":
-                    raise DatabaseError(f"cannot enable WAL on {self.path!r} (journal_mode={mode})")
+            mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+            if mode.lower() != "wal":
+                raise DatabaseError(f"cannot enable WAL on {self.path!r} (journal_mode={mode})")
             found = conn.execute("PRAGMA user_version").fetchone()[0]
             if found > SCHEMA_VERSION:
                 raise DatabaseError(f"database {self.path!r} has schema version {found}, newer than "
@@ -197,9 +196,9 @@ class Database:
             return found
 
     def close(self) -> None:
-        if self._keepalive is not None:
-            self._keepalive.close()
-            self._keepalive = None
+        if self._scratch is not None:
+            shutil.rmtree(self._scratch, ignore_errors=True)
+            self._scratch = None
 
 
 def _statements(script: str) -> list[str]:
