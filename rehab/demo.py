@@ -254,6 +254,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     started_at = datetime.now(timezone.utc)
     run_dir = args.out or Path("runs") / started_at.strftime("%Y%m%d-%H%M%S")
+    if run_dir.exists() and any(run_dir.iterdir()):
+        # A run folder is one run's evidence (its database, recordings, CA and report): a second
+        # run on top would mix two runs' records, and fails later anyway (an admin token exists).
+        print(f"rehab demo: run folder {run_dir} is not empty (an earlier run?); "
+              "give --out a new or empty folder", file=sys.stderr)
+        return 2
     run_dir.mkdir(parents=True, exist_ok=True)
     print(f"rehab demo ({variant}): run folder {run_dir}", flush=True)
     if args.insecure:

@@ -125,11 +125,13 @@ def task_claims(trials: list[dict], sweep: list[dict]) -> dict:
     claims: dict[str, Any] = {}
     unassisted = {p: _find(trials, p, False) for p in patients}
     assisted = {p: _find(trials, p, True) for p in patients}
+    # Over no patient at all (a run that failed before its trials) nothing holds: all() of
+    # nothing is True, and a report must never say a claim holds on no evidence.
     claims["patients_fail_unassisted"] = {
-        "holds": all(t is not None and not t["completed"] for t in unassisted.values()),
+        "holds": bool(patients) and all(t is not None and not t["completed"] for t in unassisted.values()),
         "completed": {p: (t["completed"] if t else None) for p, t in unassisted.items()}}
     claims["patients_complete_assisted"] = {
-        "holds": all(t is not None and t["completed"] for t in assisted.values()),
+        "holds": bool(patients) and all(t is not None and t["completed"] for t in assisted.values()),
         "completed": {p: (t["completed"] if t else None) for p, t in assisted.items()}}
     inside_outside = {}
     for p, t in assisted.items():

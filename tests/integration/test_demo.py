@@ -73,3 +73,16 @@ def test_fixed_gain_comparison_is_reported(report):
     for task in body["tasks"].values():
         comparison = task["claims"].get("adaptive_leaves_patient_larger_share_than_fixed")
         assert comparison is not None and comparison["by_patient"], task.get("notes")
+
+
+def test_a_run_folder_holding_an_earlier_run_is_refused_before_anything_starts(tmp_path):
+    """Re-running into the same --out once started every service, then failed on the existing
+    admin token and wrote a report over the earlier one."""
+    out = tmp_path / "earlier"
+    out.mkdir()
+    (out / "report.json").write_text('{"earlier": true}')
+    proc = subprocess.run([sys.executable, "-m", "rehab.cli", "demo", "--quick", "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "not empty" in proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["report.json"]
+    assert json.loads((out / "report.json").read_text()) == {"earlier": True}

@@ -93,3 +93,14 @@ def test_healthy_control_must_get_under_a_tenth_of_the_patients_help():
         return task_claims(trials, [])["healthy_receives_little_assistance"]
     assert claims(0.09)["holds"] and claims(0.09)["ratio"] == pytest.approx(0.09)
     assert not claims(0.11)["holds"]
+
+
+def test_claims_over_no_patient_do_not_hold():
+    """A run that failed before its trials reported 'holds' for both completion claims (all() of
+    nothing): a verdict needs evidence."""
+    claims = task_claims([], [])
+    assert not claims["patients_fail_unassisted"]["holds"]
+    assert not claims["patients_complete_assisted"]["holds"]
+    assert not claims["assistance_larger_outside_band"]["holds"]
+    healthy_only = task_claims([entry("healthy", True), entry("healthy", False)], [])
+    assert not healthy_only["patients_complete_assisted"]["holds"]
