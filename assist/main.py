@@ -8,7 +8,7 @@ import os
 import sys
 from typing import Mapping
 
-from rehab.lifecycle import stop_event
+from rehab.lifecycle import settle_heap, stop_event
 from wire.keys import Keys
 from wire.errors import InvalidSettingsError
 from wire.network import NetworkSettings, add_network_arguments, assist_link_settings
@@ -79,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         logging.info("assisting %s (prefix %s, state %s); %s", args.device_id, network.prefix,
                      f"direct from {','.join(link[0].connect)}" if link[0] else "through the router",
                      verifier.description)  # fmt: skip
+        settle_heap("assist started")  # no full GC pass over start-up's heap on the hot path
         try:
             stop.wait()
         finally:

@@ -57,6 +57,7 @@ from wire.messages import (
 )
 from wire.model_signing import ModelVerifier
 from assist.arrival_delay import ArrivalDelay
+from rehab.lifecycle import settle_heap
 from wire.rpc import PeerUnavailable, RemoteError, answering, call, reply_bytes
 from wire.state_batch import StateBatch
 
@@ -419,6 +420,9 @@ class AssistService:
         self.models[task] = prepared  # stored before it is posted: the hot path reads it here
         self.stats["model_swaps"] += 1
         self._inbox.put(("model", task))
+        # The compiled model is meant to stay: out of the full GC passes (rehab.lifecycle). Its
+        # predecessor's objects, if frozen, stay allocated — a model's few, once per promotion.
+        settle_heap(f"model {prepared.version} of {task!r} installed")
 
     # -- status ------------------------------------------------------------------------------
     def status_counters(self) -> dict:

@@ -13,7 +13,7 @@ import argparse
 import logging
 import sys
 
-from rehab.lifecycle import stop_event
+from rehab.lifecycle import settle_heap, stop_event
 from wire.errors import InvalidIdError, InvalidSettingsError
 from wire.keys import Keys, validate_id
 from wire.network import NetworkSettings, add_network_arguments, gateway_link_settings
@@ -139,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
         service = GatewayService(session, keys, factory, status_period_s=args.status_period_s,
                                  rate_hz=args.rate_hz)  # fmt: skip
         print(f"gateway {keys.device_id} running ({args.device}) on {keys.state}", flush=True)
+        settle_heap("gateway started")  # no full GC pass over start-up's heap in the 1 kHz loop
         try:
             service.run(stop)
         except Exception:  # noqa: BLE001 - the loop died: force is zero; exit so a supervisor restarts us

@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rehab.lifecycle import settle_heap
 from rehab.processes import ProcessGroup, ServiceDied, cpu_seconds, free_port, port_open, wait_until
 
 RATE_HZ = 1000.0
@@ -198,6 +199,7 @@ def _run_gateway(args: argparse.Namespace) -> int:
     with settings.open_session(extra) as session:
         service = GatewayService(session, Keys(settings.prefix, args.device_id), factory)
         driver = threading.Thread(target=_drive_gateway, args=(service.core, args, rt, stop), daemon=True)
+        settle_heap("bench gateway started")  # as `rehab gateway` does
         driver.start()
         try:
             service.run(stop)
