@@ -61,6 +61,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--insecure", action="store_true",
                         help="run the bus on plain TCP without TLS or access control (warns); by "
                              "default a throwaway clinic CA in the run folder secures every link")
+    parser.add_argument("--via-router", action="store_true",
+                        help="send each device's state and commands through the router; by default "
+                             "(secure runs) each gateway listens for its own assist on a direct mTLS "
+                             "link (--assist-listen / --gateway-connect), the router keeping the rest")
 
 
 class Progress:
@@ -211,11 +215,14 @@ def _admin_token(db: Path, log_dir: Path) -> str:
     return out.stdout.strip().splitlines()[0].strip()
 
 
-def start_topology(group: ProcessGroup, run_dir: Path, plans: list[TaskPlan], min_demos: int) -> tuple[str, str]:
+def start_topology(group: ProcessGroup, run_dir: Path, plans: list[TaskPlan], min_demos: int,
+                   device_links: bool = True) -> tuple[str, str]:  # fmt: skip
     """Router, one gateway + assist per task, learner, API; returns (api url, admin token).
 
     With the group's credentials every link is mTLS and the router enforces the access control;
-    without them (``--insecure``) it is plain TCP."""
+    without them (``--insecure``) it is plain TCP. ``device_links`` (secure runs only): each
+    gateway listens for its assist on a direct link, which takes the router off the 1 kHz
+    device's state/command loop (``rehab bench loop --link router,p2p`` measures both)."""
     creds = group.credentials
     endpoint = creds.endpoint(free_port()) if creds is not None else f"tcp/127.0.0.1:{free_port()}"
     api_port = free_port()
@@ -223,9 +230,11 @@ def start_topology(group: ProcessGroup, run_dir: Path, plans: list[TaskPlan], mi
     group.start("router", "router", "--listen", endpoint, *(creds.router_args() if creds else ()))
     for plan in plans:
         device = f"hd2-{plan.task}"
+        link = creds.endpoint(free_port()) if creds is not None and device_links else None
         group.start(f"gateway-{plan.task}", "gateway", "--device", "sim", "--device-id", device, "--task", plan.task,
-                    "--connect", endpoint)
-        group.start(f"assist-{plan.task}", "assist", "--device-id", device, "--connect", endpoint)
+                    "--connect", endpoint, *(("--assist-listen", link) if link else ()))
+        group.start(f"assist-{plan.task}", "assist", "--device-id", device, "--connect", endpoint,
+                    *(("--gateway-connect", link) if link else ()))
     group.start("learner", "learner", "--data", str(run_dir / "learner"), "--connect", endpoint)
     token = _admin_token(db, group.log_dir)
     group.start("api", "api", "--host", "127.0.0.1", "--port", str(api_port), "--db", str(db),
@@ -275,8 +284,11 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         progress.say(plans[0].task, "starting router, gateways, assist services, learner and REST service")
-        url, token = start_topology(group, run_dir, plans, min(p.demonstrations for p in plans))
+        links = not args.via_router
+        url, token = start_topology(group, run_dir, plans, min(p.demonstrations for p in plans), links)
         bus = "plain TCP (--insecure)" if credentials is None else f"mTLS + access control, CA in {credentials.directory}"
+        if credentials is not None:
+            bus += "; each device's state and commands " + ("on its direct link" if links else "through the router")
         progress.say(plans[0].task, f"all services up; REST at {url}; bus: {bus}")
 
         def drive(exp: Experiment) -> None:
