@@ -11,6 +11,9 @@ import pytest
 from tests.api.conftest import wait_for
 
 LIMIT = 2
+# How long the server may take to notice a client gone (its next event or disconnect poll):
+# behaviour, not speed; failed once at 10 s with the box at load 10-20 (session 4).
+NOTICE_S = 30.0
 
 
 def _open(api, stack: contextlib.ExitStack, token: str):
@@ -53,12 +56,12 @@ def test_the_stream_beyond_the_bound_is_429_and_a_closed_one_frees_its_slot(api)
         with contextlib.ExitStack() as other:  # the bound is per token
             assert _open(api, other, api.admin).status_code == 200
         first.close()  # the client goes away: the server notices and frees the slot
-        wait_for(lambda: streams.open_streams(viewer_id) == LIMIT - 1, 10.0,
+        wait_for(lambda: streams.open_streams(viewer_id) == LIMIT - 1, NOTICE_S,
                  "the closed stream's slot to be released")
         with contextlib.ExitStack() as again:
             assert _open(api, again, viewer).status_code == 200
     wait_for(lambda: streams.open_streams(viewer_id) == 0 and streams.open_streams(
-        api.admin.split("_")[1]) == 0, 10.0, "every slot to be released")
+        api.admin.split("_")[1]) == 0, NOTICE_S, "every slot to be released")
     audit = api.call("GET", "/audit", params={"limit": 1000}).json()
     outcomes = [e["outcome"] for e in audit if e["action"] == "telemetry"]
     assert sorted(outcomes) == [200] * (LIMIT + 2) + [429]
@@ -71,7 +74,7 @@ def test_a_finished_stream_frees_its_slot(api):
         r = api.call("GET", "/devices/sim-1/telemetry", viewer, params={"max_events": 3})
         assert r.status_code == 200 and r.text.count("event: state") == 3
         # the client may see the end of the body just before the server has returned
-        wait_for(lambda: streams.open_streams(viewer.split("_")[1]) == 0, 10.0, "the slot back")
+        wait_for(lambda: streams.open_streams(viewer.split("_")[1]) == 0, NOTICE_S, "the slot back")
 
 
 def test_the_bound_is_a_validated_setting():
