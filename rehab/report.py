@@ -26,7 +26,7 @@ INSIDE_BAND_RATIO = 0.5
 #: The healthy control receives less than this fraction of the patients' mean assistance.
 HEALTHY_RATIO = 0.10
 #: The adaptive law's assist may vary at most this many times as much per second as the fixed
-#: law's on the same trial (the smoothness criterion of tests/unit/test_assist_on_physics.py).
+#: law's on the same trial (the smoothness criterion of tests/physics/test_assist_on_physics.py).
 ROUGHNESS_RATIO = 1.5
 
 

@@ -51,7 +51,7 @@ ROUTER_PORT = 7447
 API_PORT = 8080
 
 
-#: the settings file deploy/<host role>/ ships for each service (tests/unit/test_deploy_files.py
+#: the settings file deploy/<host role>/ ships for each service (tests/adapters/test_deploy_files.py
 #: checks each parses and names only real options)
 DEPLOY = ROOT / "deploy"
 DEPLOY_FILES = {"router": "router.toml", "gateway": f"gateway-{DEVICE}.toml",

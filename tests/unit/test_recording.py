@@ -1,9 +1,10 @@
-"""Trial recording: gap detection, repair from the device record, crash-safe storage."""
+"""Trial recording: gap detection and repair from the device record (its crash-safe storage:
+tests/adapters/test_recording_store.py)."""
 
 import numpy as np
 import pytest
 
-from learner.recording import RecordingRefused, RecordingStore, TrialRecording
+from learner.recording import RecordingRefused, TrialRecording
 
 
 def fill(rec: TrialRecording, seqs):
@@ -55,18 +56,3 @@ def test_bad_device_record_is_refused():
 def test_empty_recording_is_refused():
     with pytest.raises(RecordingRefused, match="no samples"):
         TrialRecording("t4", "door", "d", "s").finish()
-
-
-def test_store_round_trip_and_survives_new_instance(tmp_path):
-    store = RecordingStore(tmp_path)
-    rec = TrialRecording("t5", "door", "hd2-1", "s1", meta={"person": "therapist"})
-    fill(rec, range(100, 300))
-    store.save(rec.finish({"completed": True}))
-    back = RecordingStore(tmp_path).load("t5")
-    assert back.meta["person"] == "therapist" and back.metrics["completed"] is True
-    np.testing.assert_array_equal(back.seq, np.arange(100, 300))
-    assert RecordingStore(tmp_path).list() == ["t5"]
-    header = RecordingStore(tmp_path).header("t5")
-    assert header["n_samples"] == 200 and header["meta"]["person"] == "therapist"
-    with pytest.raises(ValueError):
-        store.load("../x")

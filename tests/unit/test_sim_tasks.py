@@ -1,8 +1,6 @@
-"""Tasks and people: pure-Python rules, no MuJoCo."""
+"""Tasks and people: pure-Python rules, no MuJoCo (tests/unit/test_pure_cores.py proves they load none)."""
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -10,11 +8,6 @@ import pytest
 from simulator.errors import UnknownNameError
 from simulator.people import PRESETS, Patient, Therapist, make_person, min_jerk
 from simulator.tasks import CakeTask, DoorTask, make_task
-
-
-def test_tasks_and_people_do_not_import_mujoco():
-    code = "import sys, simulator.tasks, simulator.people; sys.exit('mujoco' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
 def test_registry():

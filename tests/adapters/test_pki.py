@@ -188,7 +188,7 @@ def test_throwaway_pki_and_devices(tmp_path):
         assert pki.verify_cert(tmp_path, cn).ips == ("127.0.0.1",)
     assert pki.devices_in(tmp_path) == ["hd2-1", "hd2-2"]
     cert, key = p.paths("learner")
-    # (and the learner's model-signing key: tests/unit/test_model_signing.py)
+    # (and the learner's model-signing key: tests/adapters/test_model_signing_keys.py)
     assert p.args("learner")[:6] == ["--tls-ca", str(p.ca), "--tls-cert", str(cert), "--tls-key", str(key)]
     assert p.env("learner").items() >= {"REHAB_TLS_CA": str(p.ca), "REHAB_TLS_CERT": str(cert),
                                         "REHAB_TLS_KEY": str(key)}.items()  # fmt: skip
