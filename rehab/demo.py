@@ -98,14 +98,21 @@ class Experiment:
     notes: list[str] = field(default_factory=list)
 
 
-def _start(start, group: ProcessGroup, patience_s: float = 15.0) -> dict:
-    """Start a trial; while a service it needs is still coming up (409 '... online'), retry."""
+#: The 409s a trial's start is retried on: a service still coming up, and an assist still
+#: preparing the model just promoted (the REST service waits 3 s for it; on a loaded box the
+#: fetch, signature check and compile of a K = 7 model took longer, and the demo failed).
+_NOT_READY_YET = ("online", "promote the session's version first")
+
+
+def _start(start, group: ProcessGroup, patience_s: float = 60.0) -> dict:
+    """Start a trial; while a service it needs is not ready yet (:data:`_NOT_READY_YET`), retry."""
     deadline = time.monotonic() + patience_s
     while True:
         try:
             return start()
         except ApiError as exc:
-            if exc.status != 409 or "online" not in str(exc.detail) or time.monotonic() > deadline:
+            waiting = exc.status == 409 and any(why in str(exc.detail) for why in _NOT_READY_YET)
+            if not waiting or time.monotonic() > deadline:
                 raise
             group.check()
             time.sleep(0.5)
