@@ -108,16 +108,29 @@ class TrialRecording:
 
     @property
     def complete(self) -> bool:
+        """No gap in the sequence received so far (see :meth:`complete_for` at the trial's end)."""
         return self.missing == 0
 
+    def complete_for(self, metrics: dict | None) -> bool:
+        """No gap, and every row the device says the trial had (its ``n_rows``, when given): a
+        first or last state message lost, or arriving after the trial's end event (states and
+        events travel on different keys, unordered), leaves no gap in the sequence."""
+        n_rows = (metrics or {}).get("n_rows")
+        expected = n_rows if isinstance(n_rows, int) and not isinstance(n_rows, bool) else None
+        return self.complete and (expected is None or self.n_samples == expected)
+
     def finish(self, metrics: dict | None = None) -> RecordedTrial:
-        """The recording as arrays; raises RecordingRefused if it has gaps (see ``repair``)."""
+        """The recording as arrays; raises RecordingRefused if it has gaps or lacks rows the
+        device's ``metrics`` count (see ``repaired``)."""
         if not self._rows:
             raise RecordingRefused(f"trial {self.trial_uid}: no samples were received")
         if not self.complete:
             raise RecordingRefused(
                 f"trial {self.trial_uid}: {self.missing} sample(s) missing in {self.gaps} gap(s)"
             )
+        if not self.complete_for(metrics):
+            raise RecordingRefused(f"trial {self.trial_uid}: {self.n_samples} sample(s) received of "
+                                   f"the {metrics['n_rows']} the device recorded")
         seq = np.array([r[0] for r in self._rows], dtype=np.int64)
         t = np.array([r[1] for r in self._rows], dtype=float)
         arrays = [np.array([r[k] for r in self._rows], dtype=float) for k in range(2, 7)]

@@ -201,7 +201,7 @@ class LearnerService:
         metrics = dict(event.metrics)
         stored: RecordedTrial | None = None
         try:
-            if recording.complete and recording.n_samples > 0:
+            if recording.complete_for(metrics) and recording.n_samples > 0:
                 trial = recording.finish(metrics)
             else:
                 trial = recording.repaired(self._device_record(recording), metrics)

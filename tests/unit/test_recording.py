@@ -56,3 +56,25 @@ def test_bad_device_record_is_refused():
 def test_empty_recording_is_refused():
     with pytest.raises(RecordingRefused, match="no samples"):
         TrialRecording("t4", "door", "d", "s").finish()
+
+
+@pytest.mark.parametrize("lost", ["last message", "first message"])
+def test_a_lost_end_of_the_stream_is_no_gap_but_the_device_s_row_count_tells(lost):
+    """A clinic-flow run stored 15,998 of a demonstration's 16,002 rows: its last 4-sample
+    message reached the learner after the trial's end event. No gap shows in the sequence."""
+    rec = TrialRecording("t5", "door", "hd2-1", "s1")
+    fill(rec, range(100, 1096) if lost == "last message" else range(104, 1100))
+    device = {"completed": True, "n_rows": 1000}
+    assert rec.complete and rec.missing == 0  # the sequence alone cannot tell
+    assert not rec.complete_for(device)
+    with pytest.raises(RecordingRefused, match="996 sample.*1000 the device recorded"):
+        rec.finish(device)
+    assert rec.repaired(device_record(1000), device).n_samples == 1000
+
+
+def test_the_device_s_row_count_confirms_a_whole_stream():
+    rec = TrialRecording("t6", "door", "hd2-1", "s1")
+    fill(rec, range(100, 1100))
+    assert rec.complete_for({"n_rows": 1000}) and rec.finish({"n_rows": 1000}).n_samples == 1000
+    assert rec.complete_for({}) and rec.complete_for(None)  # an older gateway: the sequence alone
+    assert rec.complete_for({"n_rows": True})  # not a count
