@@ -53,8 +53,10 @@ def test_udp_device_reads_the_fake_peer_and_its_force_arrives():
                 return None
 
         first = wait_for(reading, 5, 0.005, "a first UDP frame")
-        deadline = time.monotonic() + 0.5
-        while time.monotonic() < deadline:
+        # Exchange frames until a hundred went each way (a count, not a rate: a starved host
+        # only takes longer; the bound is generous).
+        deadline = time.monotonic() + 30.0
+        while (device.samples <= 100 or peer.commands <= 100) and time.monotonic() < deadline:
             reading()
             device.apply_force((1.5, 0.0, -0.5))
             device.step()
