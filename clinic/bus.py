@@ -126,12 +126,15 @@ class TrialRequest:
 @dataclass(frozen=True)
 class TrialRef:
     """The device's acknowledgement of a started trial. ``device_trial_id`` is the device's own
-    number for it (the gateway numbers trials 1, 2, ...), stored so ends can be matched later."""
+    number for it (the gateway numbers trials 1, 2, ...), stored so ends can be matched later;
+    ``device_started_ns`` the start of the gateway's record of it (None from a gateway that does
+    not say), which with the number names that one trial across gateway restarts."""
 
     device_id: str
     trial_id: str
     started_ns: int
     device_trial_id: int | None = None
+    device_started_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -244,10 +247,12 @@ class ClinicBus(Protocol):
     def start_trial(self, device_id: str, request: TrialRequest) -> TrialRef:
         """Ask the device to run a trial; raises DeviceUnavailable, Refused."""
 
-    def stop_trial(self, device_id: str, trial_id: str, device_trial_id: int | None = None) -> None:
+    def stop_trial(self, device_id: str, trial_id: str, device_trial_id: int | None = None,
+                   device_started_ns: int | None = None) -> None:
         """Stop a running trial (its TrialEnded still arrives, outcome 'stopped'). The device
-        stops only the trial of that number (``device_trial_id``, else the one this bus knows):
-        never another that started since."""
+        stops only the trial of that number and record start (``device_trial_id`` and
+        ``device_started_ns`` of its TrialRef, else those this bus knows): never another that
+        started since, also not one of the same number on a restarted gateway."""
 
     def protective_stop(self, device_id: str) -> DeviceInfo:
         """Software protective stop: zero assistance, hold; running trial ends 'aborted'."""

@@ -123,6 +123,11 @@ MIGRATIONS: tuple[str, ...] = (
     UPDATE tokens SET expires_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', '+12 hours')
         WHERE expires_at IS NULL;
     """,
+    # 5: the start of the gateway's record of the trial: with the device number it names the
+    # trial across a gateway restart (numbers restart at 1), so a late stop cannot hit another
+    """
+    ALTER TABLE trials ADD COLUMN device_started_ns INTEGER;
+    """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 

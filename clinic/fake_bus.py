@@ -51,6 +51,7 @@ class FakeBus:
         self.models: dict[str, list[ModelVersion]] = {}
         self.current: dict[str, list[str]] = {}  # task -> history of current ids, last is current
         self.calls: list[tuple[str, Any]] = []
+        self.stops: list[tuple[str, int | None, int | None]] = []  # (trial, device no., started_ns)
         self._callbacks: list[TrialEndedCallback] = []
         self.histories: dict[str, DeviceHistory] = {}  # set by tests (see lose_device)
         self._lost_callbacks: list = []
@@ -124,15 +125,18 @@ class FakeBus:
             timer = threading.Timer(self.auto_finish_s, self._auto_finish, args=(request.trial_id,))
             timer.daemon = True
             timer.start()
-        return TrialRef(device_id=device_id, trial_id=request.trial_id, started_ns=self._clock_ns(),
-                        device_trial_id=len(self.started))
+        started_ns = self._clock_ns()
+        return TrialRef(device_id=device_id, trial_id=request.trial_id, started_ns=started_ns,
+                        device_trial_id=len(self.started), device_started_ns=started_ns)
 
     def _auto_finish(self, trial_id: str) -> None:
         if trial_id in self.trials:
             self.finish_trial(trial_id)
 
-    def stop_trial(self, device_id: str, trial_id: str, device_trial_id: int | None = None) -> None:
+    def stop_trial(self, device_id: str, trial_id: str, device_trial_id: int | None = None,
+                   device_started_ns: int | None = None) -> None:
         self.calls.append(("stop_trial", trial_id))
+        self.stops.append((trial_id, device_trial_id, device_started_ns))
         if trial_id in self.trials:
             self.finish_trial(trial_id, outcome="stopped", reason="stopped on request", metrics={})
 

@@ -137,9 +137,10 @@ class TrialRepo:
              trial["device_id"], trial["status"], trial["started_at"], trial.get("seed"),
              trial.get("controller")))
 
-    def set_device_trial_id(self, trial_id: str, device_trial_id: int | None) -> None:
-        self.conn.execute("UPDATE trials SET device_trial_id = ? WHERE trial_id = ?",
-                          (device_trial_id, trial_id))
+    def set_device_trial_id(self, trial_id: str, device_trial_id: int | None,
+                            device_started_ns: int | None = None) -> None:
+        self.conn.execute("UPDATE trials SET device_trial_id = ?, device_started_ns = ? "
+                          "WHERE trial_id = ?", (device_trial_id, device_started_ns, trial_id))
 
     def running_by_device_number(self, device_id: str, device_trial_id: int) -> dict | None:
         return _trial(self.conn.execute(

@@ -246,7 +246,8 @@ class SessionService:
             raise bus_error(exc) from None
         if ref.device_trial_id is not None:
             with self.db.transaction() as conn:
-                TrialRepo(conn).set_device_trial_id(trial_id, ref.device_trial_id)
+                TrialRepo(conn).set_device_trial_id(trial_id, ref.device_trial_id,
+                                                    ref.device_started_ns)
         return self.trial(trial_id)
 
     def trial_samples(self, trial_id: str, rate_hz: float) -> dict:
@@ -279,7 +280,8 @@ class SessionService:
         if trial["status"] != sm.TrialStatus.RUNNING:
             raise Conflict(f"trial {trial_id} is not running (status '{trial['status']}')")
         try:
-            self.bus.stop_trial(trial["device_id"], trial_id, trial.get("device_trial_id"))
+            self.bus.stop_trial(trial["device_id"], trial_id, trial.get("device_trial_id"),
+                                trial.get("device_started_ns"))
         except busmod.BusError as exc:
             raise bus_error(exc) from None
         return self.trial(trial_id)
@@ -465,7 +467,7 @@ class SessionService:
         if decision is sm.Reconciliation.INTERRUPTED:
             # the device may come back still running it: ask it to stop (quietly: it is offline)
             self._events.submit(self._stop_quietly, trial["device_id"], trial_id,
-                                trial.get("device_trial_id"))  # fmt: skip
+                                trial.get("device_trial_id"), trial.get("device_started_ns"))
 
     def recover_after_restart(self) -> list[dict]:
         """Abort trials left running by a previous process (see the module docstring)."""
@@ -476,12 +478,13 @@ class SessionService:
                                     "service restarted", {}, self.clock())
         for trial in left:
             self._events.submit(self._stop_quietly, trial["device_id"], trial["trial_id"],
-                                trial.get("device_trial_id"))  # fmt: skip
+                                trial.get("device_trial_id"), trial.get("device_started_ns"))
         return left
 
-    def _stop_quietly(self, device_id: str, trial_id: str, device_trial_id: int | None = None) -> None:
+    def _stop_quietly(self, device_id: str, trial_id: str, device_trial_id: int | None = None,
+                      device_started_ns: int | None = None) -> None:
         try:
-            self.bus.stop_trial(device_id, trial_id, device_trial_id)
+            self.bus.stop_trial(device_id, trial_id, device_trial_id, device_started_ns)
         except busmod.BusError as exc:
             log.warning("could not stop recovered trial %s on %s: %s", trial_id, device_id, exc)
 
@@ -613,7 +616,8 @@ class SessionService:
                                      ended_at=self.clock(), last_error=reason)
             row = SessionRepo(conn).get(session_id)
         for trial in running:
-            self._stop_quietly(trial["device_id"], trial["trial_id"], trial.get("device_trial_id"))
+            self._stop_quietly(trial["device_id"], trial["trial_id"], trial.get("device_trial_id"),
+                               trial.get("device_started_ns"))
         return row
 
     # ---------------------------------------------------------------- export

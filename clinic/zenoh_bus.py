@@ -79,6 +79,7 @@ class _Trial:
     kind: str
     device_trial_id: int | None = None
     started_ns: int | None = None  # the gateway's trial_started stamp (the learner's uid uses it)
+    record_ns: int | None = None  # the same, from the start's reply (only then the stop names it)
 
 
 @dataclass
@@ -461,30 +462,41 @@ class ZenohBus:
             self._check_assist(device_id, request)
         result = self._control(device_id, "start_trial", wm.start_trial_params(request))
         number = int(result.get("trial_id", 0)) or None
+        # a gateway that says when its record started takes that in a stop (older ones do not)
+        record_ns = result.get("started_ns")
+        record_ns = record_ns if type(record_ns) is int and record_ns >= 1 and number else None
         with self._lock:
             trial = self._trials.setdefault(request.trial_id, _Trial(device_id, request.session_id,
                                                                      request.kind))
-            trial.device_trial_id = number
+            trial.device_trial_id, trial.record_ns = number, record_ns
+            if record_ns is not None:
+                trial.started_ns = record_ns
             if number is not None:
                 self._by_number[(device_id, number)] = request.trial_id
                 started = self._started.get((device_id, number))
                 if started is not None and started[0] == request.session_id:
                     trial.started_ns = started[1]
         return busmod.TrialRef(device_id=device_id, trial_id=request.trial_id,
-                               started_ns=time.time_ns(), device_trial_id=number)
+                               started_ns=time.time_ns(), device_trial_id=number,
+                               device_started_ns=record_ns)
 
-    def stop_trial(self, device_id: str, trial_id: str, device_trial_id: int | None = None) -> None:
+    def stop_trial(self, device_id: str, trial_id: str, device_trial_id: int | None = None,
+                   device_started_ns: int | None = None) -> None:
         with self._lock:
             trial = self._trials.get(trial_id)
-        if device_trial_id is None and trial is not None:
+        if trial is not None and device_trial_id in (None, trial.device_trial_id):
             device_trial_id = trial.device_trial_id
+            device_started_ns = device_started_ns or trial.record_ns
         info = self.device_status(device_id)
         if trial is not None and trial.device_trial_id is not None and \
                 info.current_trial_id not in (trial_id, None) and info.online:
             return  # the device runs another trial now: this one has ended already
-        # Named by its number when known, so the device ignores a stop that reaches it after
-        # it has moved on (unknown only if the start's reply never came: then the running one).
+        # Named by its number (and its record's start) when known, so the device ignores a stop
+        # that reaches it after it has moved on, or restarted and numbered a new trial the same
+        # (unknown only if the start's reply never came: then the running one).
         params = {} if device_trial_id is None else {"trial_id": int(device_trial_id)}
+        if device_trial_id is not None and device_started_ns is not None:
+            params["started_ns"] = int(device_started_ns)
         self._control(device_id, "stop_trial", params)
 
     def protective_stop(self, device_id: str) -> busmod.DeviceInfo:

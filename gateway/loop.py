@@ -166,18 +166,23 @@ class GatewayCore:
 
     # -- trials ---------------------------------------------------------------------------
     def _stop_trial(self, params: dict) -> dict:
-        """Stop the running trial; with ``trial_id``, only if it is that one. A stop sent late
-        (a REST service restarted and stopping what it left running, after the device has moved
-        on to a new trial) must not end a trial it was not meant for."""
-        bad = _unknown_params(params, ("trial_id",))
-        wanted = params.get("trial_id")
-        if bad or not (wanted is None or (type(wanted) is int and wanted >= 1)):
-            raise TrialError(f"stop_trial: trial_id must be an int >= 1 (or absent); unknown {bad}")
+        """Stop the running trial; with ``trial_id`` and/or ``started_ns``, only if it is that
+        one. A stop sent late (a REST service restarted and stopping what it left running, after
+        the device has moved on to a new trial) must not end a trial it was not meant for. The
+        number alone is not enough: it restarts at 1 with the gateway, so a restarted gateway
+        may run another trial of the same number; ``started_ns`` (the record's start, in the
+        start's reply) names one record of one gateway process."""
+        bad = _unknown_params(params, ("trial_id", "started_ns"))
+        wanted, started = params.get("trial_id"), params.get("started_ns")
+        if bad or not all(v is None or (type(v) is int and v >= 1) for v in (wanted, started)):
+            raise TrialError(f"stop_trial: trial_id and started_ns must be ints >= 1 (or absent); "
+                             f"unknown {bad}")  # fmt: skip
         current = self.trials.current
-        if wanted is not None and (current is None or current.trial_id != wanted):
+        if current is None or (wanted is not None and current.trial_id != wanted) \
+                or (started is not None and current.started_ns != started):
             return {"trial_id": current.trial_id if current else 0, "stopped": False}
         log = self._end_trial("stopped")
-        return {"trial_id": log.trial_id if log else 0, "stopped": log is not None}
+        return {"trial_id": log.trial_id, "stopped": True}
 
     def _start_trial(self, params: TrialParams) -> dict:
         if self.trials.current is not None:
@@ -199,7 +204,8 @@ class GatewayCore:
         self._completion = task.completion() if params.end_on_success else None
         self._checked_rows = 0
         self._event("trial_started", log)
-        return {"trial_id": log.trial_id, "duration_s": duration, "task": params.task}
+        return {"trial_id": log.trial_id, "duration_s": duration, "task": params.task,
+                "started_ns": log.started_ns}
 
     def _end_trial(self, reason: str):
         log = self.trials.current

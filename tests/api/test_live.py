@@ -3,6 +3,8 @@ restart persistence: stop the server, start a new app on the same database file.
 
 from __future__ import annotations
 
+import sqlite3
+
 from clinic.fake_bus import FakeBus
 
 from tests.api.conftest import wait_for
@@ -48,6 +50,13 @@ def test_state_survives_restart_and_running_trial_is_recovered(live_factory):
     assert [trials[t]["status"] for t in done] == ["finished", "finished"]
     assert trials[running]["status"] == "aborted" and trials[running]["reason"] == "service restarted"
     wait_for(lambda: ("stop_trial", running) in bus.calls, what="device asked to stop the trial")
+    # named by the device's number and the start of its record, as stored at the start (device
+    # numbers restart with the gateway: the number alone could name another trial)
+    with sqlite3.connect(first.db_path) as conn:
+        number, record_ns = conn.execute("SELECT device_trial_id, device_started_ns FROM trials "
+                                         "WHERE trial_id = ?", (running,)).fetchone()
+    assert number == 3 and record_ns is not None
+    assert (running, number, record_ns) in bus.stops
     assert second.call("GET", "/sessions", therapist).status_code == 200  # tokens persisted
     audit = second.call("GET", "/audit", params={"limit": 1000}).json()
     assert any(e["action"] == "start_demonstration" and e["outcome"] == 201 for e in audit)

@@ -150,6 +150,9 @@ def test_stop_trial_and_protective_stop(api):
     sid = new_session(api)["session_id"]
     trial = api.call("POST", f"/sessions/{sid}/demonstrations", json={}).json()
     assert api.call("POST", f"/trials/{trial['trial_id']}/stop").status_code == 202
+    # the stop names the device's number and record start given in the start's reply
+    (stopped, number, record_ns), = api.bus.stops
+    assert (stopped, number) == (trial["trial_id"], 1) and record_ns is not None
     api.drain()
     assert api.call("GET", f"/trials/{trial['trial_id']}").json()["status"] == "stopped"
     assert api.call("POST", f"/trials/{trial['trial_id']}/stop").status_code == 409

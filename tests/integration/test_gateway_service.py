@@ -310,3 +310,53 @@ def test_trial_lifecycle_and_device_record(gateway, zsession, bus_as):
         call(as_learner, KEYS.trial(9999), "get", {}, 5.0, payload_type=TrialRecord)
     with pytest.raises(RemoteError, match="unknown start_trial parameter"):
         start_trial(zsession, colour="red")
+
+
+def test_a_stop_of_a_trial_of_an_earlier_gateway_process_leaves_the_same_number_alone(
+        start_service, zsession):  # fmt: skip
+    """Device numbers restart with the gateway. The REST service stored trial #1 with the start
+    of the gateway's record of it; the gateway is killed and restarted, the REST service too,
+    and the new gateway runs its own #1 when the restarted REST service sends its recovery stop
+    of the old #1: that stop names the old record, so the new trial runs on (issue 12)."""
+    from clinic import bus as busmod
+    from clinic.zenoh_bus import ZenohBus
+
+    listener = Listener(zsession)
+    argv = ("gateway", "--device", "sim", "--device-id", KEYS.device_id, "--task", "door")
+    proc = start_service(*argv, name="gateway")
+    wait_for(lambda: listener.status, 30, what="the gateway's status")
+    first_bus = ZenohBus(zsession, "rehab", timeout_s=5.0)
+    try:
+        wait_for(lambda: first_bus.device_status(KEYS.device_id).online, 15, what="device online")
+        ref = first_bus.start_trial(KEYS.device_id, busmod.TrialRequest(
+            trial_id="t-old", session_id="s-old", task="door", kind="demonstration",
+            person="therapist", impairment=None, assist=False, duration_s=60.0))  # fmt: skip
+    finally:
+        first_bus.close()
+    assert ref.device_trial_id == 1 and ref.device_started_ns is not None
+    proc.kill()
+    proc = start_service(*argv, name="gateway-restarted")
+    again = wait_for(lambda: start_trial_when_up(zsession), 30, what="the restarted gateway's start")
+    assert again["trial_id"] == 1 and again["started_ns"] != ref.device_started_ns
+    restarted_bus = ZenohBus(zsession, "rehab", timeout_s=5.0)  # the restarted REST service's
+    try:
+        wait_for(lambda: restarted_bus.device_status(KEYS.device_id).online, 15, what="device online")
+        restarted_bus.stop_trial(KEYS.device_id, "t-old", ref.device_trial_id, ref.device_started_ns)
+        # the stop was answered (the bus waits for the reply): the new #1 still runs, and its own
+        # record's stop ends it
+        assert call(zsession, KEYS.control, "stop_trial",
+                    {"trial_id": 1, "started_ns": again["started_ns"]}, 5.0) == {"trial_id": 1,
+                                                                                 "stopped": True}
+        ended = wait_for(lambda: [e for e in listener.events if e.event == "trial_ended"
+                                  and e.stamp_ns > again["started_ns"]], 10, what="its end")
+        assert ended[0].trial_id == 1 and ended[0].metrics["end_reason"] == "stopped"
+    finally:
+        restarted_bus.close()
+
+
+def start_trial_when_up(session):
+    try:
+        return start_trial(session, assist=False, phase="demonstration", person="therapist",
+                           duration_s=60.0)
+    except Exception:  # noqa: BLE001 - not listening yet
+        return None

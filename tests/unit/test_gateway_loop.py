@@ -220,6 +220,10 @@ BAD_REQUESTS = [
     ("stop_trial", {"trial_id": "1"}),
     ("stop_trial", {"trial_id": True}),
     ("stop_trial", {"trial_id": 0}),
+    ("stop_trial", {"trial_id": 1, "started_ns": "123"}),
+    ("stop_trial", {"trial_id": 1, "started_ns": 0}),
+    ("stop_trial", {"started_ns": 1.5}),
+    ("stop_trial", {"trial_id": 1, "started_ns": None, "start": 123}),
     ("rearm", {"force": 1}),
     ("estop", {"reason": 5}),
     ("fly", {}),
@@ -274,6 +278,31 @@ def test_a_stop_naming_another_trial_leaves_the_running_one_alone():
     unnamed = core.submit("stop_trial", {})  # no number: whatever runs (the REST stop button)
     core.cycle()
     assert unnamed.get_nowait() == {"trial_id": 2, "stopped": True} and core.trials.current is None
+
+
+def test_a_stop_naming_a_record_of_an_earlier_gateway_leaves_the_same_number_alone():
+    """Device numbers restart with the gateway: a REST service restarted while the gateway was
+    too stops "trial 1" of the earlier gateway. The restarted one runs its own trial 1, whose
+    record started at another instant: the stop names that instant, so it is refused."""
+    before, *_ = make_core()
+    before.wall_ns = lambda: 1_000
+    earlier = start(before)
+    assert earlier["trial_id"] == 1 and earlier["started_ns"] == 1_000
+    core, dev, states, events = make_core()  # the restarted gateway: numbering from 1 again
+    core.wall_ns = lambda: 2_000
+    now = start(core)
+    assert now["trial_id"] == 1 and now["started_ns"] == 2_000
+    late = core.submit("stop_trial", {"trial_id": 1, "started_ns": earlier["started_ns"]})
+    core.cycle()
+    assert late.get_nowait() == {"trial_id": 1, "stopped": False}
+    assert core.trials.current is not None and core.trials.current.trial_id == 1
+    own = core.submit("stop_trial", {"trial_id": 1, "started_ns": now["started_ns"]})
+    core.cycle()
+    assert own.get_nowait() == {"trial_id": 1, "stopped": True} and core.trials.current is None
+    assert core.trials.get(1).end_reason == "stopped"
+    idle = core.submit("stop_trial", {"trial_id": 1, "started_ns": now["started_ns"]})
+    core.cycle()
+    assert idle.get_nowait() == {"trial_id": 0, "stopped": False}
 
 
 def test_estop_ends_the_running_trial_and_a_later_rearm_cannot_resume_it():
