@@ -40,7 +40,8 @@ from wire.tasks import DEFAULT_CONTROLLER
 __all__ = [
     "BusError", "UnknownDevice", "DeviceUnavailable", "Refused", "UnknownModel", "BusTimeout",
     "RecordingPending",
-    "DeviceInfo", "LOOP_FIELDS", "TrialRequest", "TrialRef", "TrialEnded", "RecordingResult", "TrainRequest",
+    "DeviceInfo", "LOOP_FIELDS", "TrialRequest", "TrialRef", "TrialEnded", "RecordingResult", "RecordingStored",
+    "TrainRequest",
     "JobStatus", "ModelVersion", "TrialSamples", "ClinicBus", "TrialEndedCallback",
     "JobEndedCallback",
 ]
@@ -165,6 +166,33 @@ class RecordingResult:
     n_samples: int = 0
     #: The learner's id of the stored recording ("" if none); kept to train on it later.
     recording_id: str = ""
+
+
+@dataclass(frozen=True)
+class RecordingStored:
+    """The learner says it stored a trial's recording (also one it caught up from the device's
+    record after it restarted). A bus may offer ``on_recording_stored(callback)`` (optional):
+    the REST service then marks a demonstration recorded when told, instead of asking."""
+
+    device_id: str
+    device_trial_id: int
+    session_id: str
+    recording_id: str  # the learner's trial uid
+    n_samples: int
+    source: str = ""  # "stream" or "device" (caught up)
+    #: The start of the gateway's record of the trial, in ms (None if the bus cannot say): with
+    #: the number it tells a trial from one of the same number on a restarted gateway.
+    device_started_ms: int | None = None
+
+    def names(self, device_id: str, device_trial_id: int | None, session_id: str,
+              device_started_ns: int | None) -> bool:
+        """Whether this is the recording of that trial (``device_started_ns`` as stored from
+        its TrialRef; where either side does not know the start, number and session decide)."""
+        if (device_id, device_trial_id, session_id) != (self.device_id, self.device_trial_id,
+                                                        self.session_id):  # fmt: skip
+            return False
+        return (device_started_ns is None or self.device_started_ms is None
+                or device_started_ns // 1_000_000 == self.device_started_ms)
 
 
 @dataclass(frozen=True)

@@ -116,6 +116,9 @@ class SessionService:
         on_learner_online = getattr(bus, "on_learner_online", None)  # optional (see clinic.bus)
         if on_learner_online is not None and getattr(bus, "find_recording", None) is not None:
             on_learner_online(self.on_learner_online)
+        on_recording_stored = getattr(bus, "on_recording_stored", None)  # optional (clinic.bus)
+        if on_recording_stored is not None:
+            on_recording_stored(self.on_recording_stored)
         on_device_lost = getattr(bus, "on_device_lost", None)  # optional (see clinic.bus)
         if on_device_lost is not None and getattr(bus, "device_history", None) is not None:
             on_device_lost(self.on_device_lost)
@@ -331,54 +334,71 @@ class SessionService:
                 TrialRepo(conn).set_recording(event.trial_id, accepted, reason, recording_id)
 
     # ---------------------------------------------------------------- learner back
-    #: how long after a learner comes online its catch-up of missed trials is looked for
-    recording_recheck_s: float = 30.0
     _UNCONFIRMED = "%learner%"  # the reasons stop_recording / on_trial_ended give without a learner
 
     def on_learner_online(self) -> None:
         """Bus callback (any thread): a learner came online. A demonstration that ended while
-        no learner confirmed its recording may now be held (the learner fetches the trials it
-        missed from the gateway's record): look for each, for a while, in a thread."""
+        no learner confirmed its recording may be held by it already (caught up before this
+        service listened, e.g. across an api restart): ask once, in the event worker. What it
+        catches up from the device's record later it tells (:meth:`on_recording_stored`)."""
         if not self._closing.is_set():
-            threading.Thread(target=self._recheck_recordings, daemon=True,
-                             name="clinic-recording-recheck").start()
+            self._submit(self._recheck_quietly)
+
+    def on_recording_stored(self, stored: busmod.RecordingStored) -> None:
+        """Bus callback (any thread): the learner stored a recording. If it is that of a
+        demonstration whose recording was not confirmed, mark it recorded (event worker)."""
+        if not self._closing.is_set():
+            self._submit(self._apply_recording_stored, stored)
+
+    def _submit(self, fn, *args) -> None:
+        try:
+            self._events.submit(fn, *args)
+        except RuntimeError:  # closing
+            pass
+
+    def _apply_recording_stored(self, stored: busmod.RecordingStored) -> None:
+        with self.db.connect() as conn:
+            # the newest few: a gateway keeps only its last trials (gateway --keep-trials)
+            candidates = TrialRepo(conn).unrecorded_demonstrations(self._UNCONFIRMED, limit=10)
+        for trial in candidates:
+            if stored.names(trial["device_id"], trial["device_trial_id"], trial["session_id"],
+                            trial.get("device_started_ns")):
+                self._mark_recovered(trial["trial_id"], stored.recording_id)
+                return
+
+    def _mark_recovered(self, trial_id: str, recording_id: str) -> None:
+        with self.db.transaction() as conn:
+            TrialRepo(conn).set_recording(trial_id, True, "recovered by the learner from the "
+                                          "device's record after the learner restarted",
+                                          recording_id or None)
+        log.info("demonstration %s: recording %s recovered", trial_id, recording_id)
 
     def recheck_recordings(self) -> list[str]:
         """Once: every unconfirmed demonstration the learner now holds is marked recorded;
         returns their ids."""
         with self.db.connect() as conn:
-            # the newest few: a gateway keeps only its last trials (gateway --keep-trials)
             candidates = TrialRepo(conn).unrecorded_demonstrations(self._UNCONFIRMED, limit=10)
         found = []
         for trial in candidates:
             try:
                 result = self.bus.find_recording(trial["trial_id"], session_id=trial["session_id"],
                                                  device_id=trial["device_id"],
-                                                 device_trial_id=trial["device_trial_id"])
+                                                 device_trial_id=trial["device_trial_id"],
+                                                 device_started_ns=trial.get("device_started_ns"))
             except busmod.BusError as exc:
                 log.info("could not re-check the recording of %s: %s", trial["trial_id"], exc.reason)
                 continue
             if result is None or not result.accepted:
                 continue
-            with self.db.transaction() as conn:
-                TrialRepo(conn).set_recording(trial["trial_id"], True, "recovered by the learner from "
-                                              "the device's record after the learner restarted",
-                                              result.recording_id or None)
-            log.info("demonstration %s: recording %s recovered", trial["trial_id"], result.recording_id)
+            self._mark_recovered(trial["trial_id"], result.recording_id)
             found.append(trial["trial_id"])
         return found
 
-    def _recheck_recordings(self) -> None:
-        deadline = self.monotonic() + self.recording_recheck_s
-        while not self._closing.wait(1.0) and self.monotonic() < deadline:
-            try:
-                self.recheck_recordings()
-                with self.db.connect() as conn:
-                    if not TrialRepo(conn).unrecorded_demonstrations(self._UNCONFIRMED, limit=1):
-                        return
-            except Exception:  # noqa: BLE001 - a later learner start tries again
-                log.exception("re-checking recordings failed")
-                return
+    def _recheck_quietly(self) -> None:
+        try:
+            self.recheck_recordings()
+        except Exception:  # noqa: BLE001 - the learner's events, or its next start, make up for it
+            log.exception("re-checking recordings failed")
 
     # ---------------------------------------------------------------- device loss
     def on_device_lost(self, device_id: str) -> None:

@@ -131,6 +131,12 @@ def learner_uid(device_id: str, device_trial_id: int, started_ns: int) -> str:
     return f"{_UID_BAD.sub('_', device_id)}-{device_trial_id}-{started_ns // 1_000_000}"
 
 
+def uid_started_ms(uid: str) -> int | None:
+    """The record's start (ms) in a learner uid made by :func:`learner_uid`, or None."""
+    tail = str(uid).rsplit("-", 1)[-1]
+    return int(tail) if tail.isdigit() else None
+
+
 def bus_error_of(error: str, unknown: type[busmod.BusError] = busmod.UnknownModel) -> busmod.BusError:
     """A remote ``ok=False`` reply ("<Type>: <message>") as a bus error: a ``LookupError`` (the
     learner's "no such job/version/trial") is ``unknown``, everything else a refusal."""

@@ -120,6 +120,7 @@ class ZenohBus:
         self._job_callbacks: list[busmod.JobEndedCallback] = []
         self._lost_callbacks: list = []  # (device_id) -> None, on a gateway's liveliness loss
         self._learner_callbacks: list = []  # () -> None, when a learner comes online
+        self._stored_callbacks: list = []  # (RecordingStored) -> None, when the learner says so
         self._watched_jobs: set[str] = set()
         self._streams: dict[str, list] = {}  # device -> [(loop, queue)] of open telemetry streams
         self._workers = ThreadPoolExecutor(max_workers=2, thread_name_prefix="zenoh-bus")
@@ -267,6 +268,16 @@ class ZenohBus:
             while len(self._recording_events) > 512:
                 self._recording_events.popitem(last=False)
             self._recording_arrived.notify_all()
+        if event.event != "stored":
+            return
+        stored = busmod.RecordingStored(event.device_id, event.trial_id, event.session_id,
+                                        event.trial_uid, event.n_samples, event.source,
+                                        wm.uid_started_ms(event.trial_uid))
+        for callback in self._callbacks(self._stored_callbacks):
+            try:
+                callback(stored)
+            except Exception:  # noqa: BLE001 - one bad callback must not lose it for others
+                log.exception("recording-stored callback failed")
 
     def _on_session(self, sample) -> None:
         event = self.counters["session"].try_decode(sample.payload.to_bytes(), SessionEvent)
@@ -369,9 +380,20 @@ class ZenohBus:
 
     def on_learner_online(self, callback) -> None:
         """``callback()`` (any thread, must return quickly) when a learner's liveliness token
-        appears (a learner started, or came back after a crash)."""
+        appears (a learner started, or came back after a crash); once at once if one is online
+        already (this REST service started after it: what it caught up meanwhile was told to
+        no one)."""
         with self._lock:
             self._learner_callbacks.append(callback)
+            online = bool(self._live.learners)
+        if online:
+            callback()
+
+    def on_recording_stored(self, callback) -> None:
+        """``callback(RecordingStored)`` (any thread, must return quickly) for each recording
+        the learner says it stored (its RecordingEvent on ``{p}/learner/recordings``)."""
+        with self._lock:
+            self._stored_callbacks.append(callback)
 
     def _callbacks(self, which: list) -> list:
         with self._lock:
@@ -600,14 +622,18 @@ class ZenohBus:
         return None
 
     def find_recording(self, trial_id: str, *, session_id: str, device_id: str,
-                       device_trial_id: int | None) -> busmod.RecordingResult | None:
+                       device_trial_id: int | None,
+                       device_started_ns: int | None = None) -> busmod.RecordingResult | None:
         """The learner's recording of a finished trial if it holds one now (one question, no
-        waiting): e.g. a demonstration it caught up from the device's record after a restart."""
+        waiting): e.g. a demonstration it caught up from the device's record after a restart.
+        ``device_started_ns`` (the start of the gateway's record) names it exactly."""
         if device_trial_id is None:
             return None
         with self._lock:
             trial = self._trials.get(trial_id)
             uid = self._uid(trial) if trial else None
+        if uid is None and device_started_ns is not None:
+            uid = wm.learner_uid(device_id, device_trial_id, device_started_ns)
         return self._recording_in(trial_id, self._learner("trials", {"session_id": session_id}).get("trials", []),
                                   uid, device_id, device_trial_id)
 

@@ -14,6 +14,9 @@ import numpy as np
 import pytest
 
 from clinic import wire_mapping as wm
+from clinic.db import Database
+from clinic.repositories import SessionRepo, TrialRepo
+from clinic.service import SessionService
 from clinic.zenoh_bus import ZenohBus, _Trial
 from learner.recording import TrialRecording
 from learner.service import LearnerService
@@ -154,3 +157,96 @@ def test_a_missed_event_is_made_up_for_by_asking_the_learner(session):
         assert learner.asked >= 1
     finally:
         bus.close()
+
+
+# -- a learner back: the REST service listens for what it caught up (no polling) -------------
+
+LOST = "the learner went offline before it stored the recording (restart it and repeat the trial)"
+
+
+def clinic_with_unrecorded_demonstration(tmp_path, started_ns: int | None = STARTED_NS) -> Database:
+    """A real SQLite file holding demonstration t-1 (device hd2-1's trial #3), finished while
+    no learner was there to confirm its recording."""
+    db = Database(str(tmp_path / "clinic.sqlite3"))
+    db.migrate()
+    at = "2026-12-15T16:00:00.000Z"
+    with db.transaction() as conn:
+        conn.execute("INSERT INTO patients (patient_id, created_at) VALUES ('P-0001', ?)", (at,))
+        conn.execute("INSERT INTO therapists (therapist_id, created_at) VALUES ('T-001', ?)", (at,))
+        SessionRepo(conn).add({"session_id": "s-1", "task": "door", "patient_id": "P-0001",
+                               "therapist_id": "T-001", "device_id": DEVICE, "state": "demonstrating",
+                               "created_at": at})  # fmt: skip
+        repo = TrialRepo(conn)
+        repo.add({"trial_id": "t-1", "session_id": "s-1", "kind": "demonstration",
+                  "person": "therapist", "impairment": None, "assist": False, "device_id": DEVICE,
+                  "status": "running", "started_at": at})  # fmt: skip
+        repo.set_device_trial_id("t-1", 3, started_ns)
+        repo.end("t-1", "finished", "timeout", {}, at)
+        repo.set_recording("t-1", False, LOST)
+    return db
+
+
+def recording_of(db: Database, trial_id: str = "t-1") -> tuple:
+    with db.connect() as conn:
+        row = TrialRepo(conn).get(trial_id)
+    return row["recording_accepted"], row["recording_id"]
+
+
+def caught_up(uid: str = UID) -> RecordingEvent:
+    return RecordingEvent(seq=1, stamp_ns=1, event="stored", trial_uid=uid, device_id=DEVICE,
+                          trial_id=3, session_id="s-1", n_samples=4000, source="device")
+
+
+@pytest.fixture
+def clinic(session, tmp_path):
+    """(service, bus, learner, db): the REST service's SessionService on a real database and a
+    ZenohBus whose learner answers 'trials' from a list (counted)."""
+    learner = Learner()
+    bus = ZenohBus(session)
+    bus._learner_online = lambda: True
+    bus._learner = learner
+    db = clinic_with_unrecorded_demonstration(tmp_path)
+    service = SessionService(db, bus, min_demonstrations=3)
+    yield service, bus, learner, db
+    service.close()
+    bus.close()
+    db.close()
+
+
+def test_a_learner_back_is_asked_once_and_its_caught_up_recording_taken_from_its_event(clinic, session):
+    service, bus, learner, db = clinic
+    bus._set_alive("rehab/alive/learner/learner-1", True)  # it starts, and has caught up nothing yet
+    service.drain()
+    assert learner.asked == 1 and recording_of(db) == (0, None)  # the one catch-up question
+    pub = session.declare_publisher(Keys("rehab").learner_recordings)
+    pub.put(encode(caught_up()))  # it fetched the trial from the device's record and says so
+    wait_until(lambda: recording_of(db) == (1, UID), 5.0, "the demonstration marked recorded")
+    assert learner.asked == 1  # told, not polled
+
+
+def test_a_recording_of_the_same_number_on_a_restarted_gateway_is_not_taken(clinic, session):
+    service, bus, learner, db = clinic
+    pub = session.declare_publisher(Keys("rehab").learner_recordings)
+    other = wm.learner_uid(DEVICE, 3, STARTED_NS + 60_000_000_000)  # another record's #3
+    pub.put(encode(caught_up(other)))
+    pub.put(encode(caught_up()))
+    wait_until(lambda: recording_of(db)[0] == 1, 5.0, "the demonstration marked recorded")
+    assert recording_of(db) == (1, UID) and learner.asked == 0
+
+
+def test_a_recording_caught_up_before_the_rest_service_listened_is_found_by_the_one_question(
+        session, tmp_path):  # fmt: skip
+    learner = Learner([{"trial_uid": UID, "device_id": DEVICE, "trial_id": 3, "n_samples": 4000}])
+    bus = ZenohBus(session)
+    bus._learner_online = lambda: True
+    bus._learner = learner
+    bus._set_alive("rehab/alive/learner/learner-1", True)  # online before the service starts
+    db = clinic_with_unrecorded_demonstration(tmp_path)
+    service = SessionService(db, bus, min_demonstrations=3)
+    try:
+        service.drain()
+        assert recording_of(db) == (1, UID) and learner.asked == 1
+    finally:
+        service.close()
+        bus.close()
+        db.close()
