@@ -162,5 +162,24 @@ class ModelRegistry:
             self._write_history(task, history)
             return self.get(task, history[-1])
 
+    def sweep_orphans(self) -> list[Path]:
+        """Remove the packages whose metadata file was never written (a learner killed between
+        the two writes of :meth:`add`) and return them. Such a package was never listed, so
+        never promoted nor announced, and nothing names it: left, it would stay for good. A
+        listed version has both files and is never touched. Only for a registry whose one
+        writer is starting: a live writer's package would go before its metadata came."""
+        removed = []
+        with self._lock:
+            for folder in sorted(p for p in (self.root / "versions").iterdir() if p.is_dir()):
+                for pkg in sorted(folder.glob("*.pkg")):
+                    if not _ID_RE.match(pkg.stem) or (folder / f"{pkg.stem}.json").exists():
+                        continue
+                    try:
+                        pkg.unlink()
+                    except FileNotFoundError:
+                        continue
+                    removed.append(pkg)
+        return removed
+
     def tasks(self) -> list[str]:
         return sorted(p.name for p in (self.root / "versions").iterdir() if p.is_dir())

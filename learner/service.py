@@ -101,6 +101,9 @@ class LearnerService:
         self.store = RecordingStore(root / "trials")
         self.registry = ModelRegistry(root / "models")
         self._sweep(root)
+        for path in self.registry.sweep_orphans():
+            log.warning("removed %s: a model package whose metadata was never written (a learner "
+                        "killed while adding it; never listed)", path)
         self.repair_timeout_s = repair_timeout_s
         self.counters = {"state": DecodeCounters(), "session": DecodeCounters(), "control": DecodeCounters()}
         self.stats = {"trials_saved": 0, "trials_repaired": 0, "trials_refused": 0, "trials_caught_up": 0,
