@@ -8,12 +8,16 @@ id. It talks to the other services only through Zenoh — never a shared filesys
 
 Work off zenoh's callback threads runs on two bounded pools, never a thread per event: storing
 and catching up trials (a few workers: a repair may wait on the gateway for seconds), and
-training (one worker: a fit takes the CPU; jobs queue behind it as ``queued``).
+training (one daemon worker, :class:`_Trainer`: a fit takes the CPU; jobs queue behind it as
+``queued``). A stop (SIGTERM) does not wait for a fit: the fit is dropped with the process, and
+a version is committed only under ``_commit``, which :meth:`LearnerService.close` takes, so a
+stop either lets a commit under way finish or keeps the next from starting — never half of one.
 """
 
 from __future__ import annotations
 
 import logging
+import queue
 import re
 import threading
 import time
@@ -117,7 +121,8 @@ class LearnerService:
         self._jobs: dict[str, TrainingJob] = {}
         self._lock = threading.Lock()
         self._storing = ThreadPoolExecutor(max_workers=4, thread_name_prefix="learner-store")
-        self._training = ThreadPoolExecutor(max_workers=1, thread_name_prefix="learner-train")
+        self._training = _Trainer()
+        self._commit = threading.Lock()  # held while a version is written; close() takes it
         self._recording_seq = 0
         self._recording_pub = session.declare_publisher(keys.learner_recordings, **qos.SESSION.kwargs())
         self._announce_seq = 0
@@ -430,9 +435,13 @@ class LearnerService:
             trials: list[RecordedTrial] = [self.store.load(u) for u in uids]
             meta = {**meta, "software_version": _software_version(), "created_at": time.time()}
             package = train_package(trials, spec, meta, progress)
-            version = self.registry.add(package, {**package.metadata})
-            if promote:
-                self._promote(spec.task, version.version_id)
+            with self._commit:
+                if self._stop.is_set():  # the learner is stopping: its fit is not stored
+                    job.state, job.message = "failed", "the learner stopped before storing the fit"
+                    return
+                version = self.registry.add(package, {**package.metadata})
+                if promote:
+                    self._promote(spec.task, version.version_id)
             job.version = version.as_dict()
             job.state, job.progress, job.message = "succeeded", 1.0, f"version {version.version} ({version.version_id[:12]})"
         except (TrainingRefused, RegistryError, KeyError, ValueError) as exc:
@@ -596,12 +605,49 @@ class LearnerService:
             except Exception:  # the session may be closing
                 return
 
-    def close(self) -> None:
+    def close(self, commit_wait_s: float = 30.0) -> None:
+        """Stop: queued work dropped, a fit under way abandoned (its thread is a daemon), a
+        version being written let finish (``commit_wait_s`` at most) and no later one begun."""
+        if self._stop.is_set():
+            return  # closed already
         self._stop.set()
-        for pool in (self._storing, self._training):
-            pool.shutdown(wait=False, cancel_futures=True)
+        self._storing.shutdown(wait=False, cancel_futures=True)
+        self._training.shutdown()
+        if not self._commit.acquire(timeout=commit_wait_s):
+            log.warning("a model version was still being written %.0f s after the stop", commit_wait_s)
         for entity in (*self._declared, self._recording_pub):
             try:
                 entity.undeclare()
             except Exception:
                 pass
+
+
+class _Trainer:
+    """One daemon thread running training jobs in order. A ThreadPoolExecutor's threads are
+    joined when the interpreter exits, so a SIGTERM during a fit waited for the fit (seconds to
+    minutes); a daemon thread is dropped at exit instead. What it may be doing then is safe to
+    drop: a fit (nothing on disk yet), never a commit (see ``LearnerService._commit``)."""
+
+    def __init__(self) -> None:
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._stopped = False
+        self._thread = threading.Thread(target=self._run, name="learner-train", daemon=True)
+        self._thread.start()
+
+    def submit(self, fn, *args) -> None:
+        if self._stopped:
+            raise RuntimeError("the trainer is stopped")
+        self._jobs.put((fn, args))
+
+    def shutdown(self) -> None:
+        """Drop the queued jobs; the one running (if any) runs on, unjoined."""
+        self._stopped = True
+        self._jobs.put(None)
+
+    def _run(self) -> None:
+        while (item := self._jobs.get()) is not None and not self._stopped:
+            fn, args = item
+            try:
+                fn(*args)
+            except Exception:  # noqa: BLE001 - _run_job reports its own failures
+                log.exception("training job crashed")
