@@ -24,7 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = [
-    "CONTROLLER_LAWS", "CONTROLLERS", "DEFAULT_CONTROLLER", "HAND_DAMPING_N_S_M", "HAND_STIFFNESS_N_M", "TASKS", "TASK_NAMES", "TaskSpec",
+    "ADAPTIVE_CONTROLLER", "CONTROLLER_LAWS", "CONTROLLERS", "DEFAULT_CONTROLLER", "FIXED_GAIN_CONTROLLER",
+    "HAND_DAMPING_N_S_M", "HAND_STIFFNESS_N_M", "TASKS", "TASK_NAMES", "TaskSpec",
 ]  # fmt: skip
 
 #: Γ of eq. 2, N/m on each axis: the nominal therapist's spring array (the paper's pre-selected
@@ -33,15 +34,18 @@ HAND_STIFFNESS_N_M = 200.0
 #: Ψ of eq. 2, N·s/m on each axis: the nominal therapist arm damper's mean.
 HAND_DAMPING_N_S_M = 10.0
 
-#: The assist's control laws a trial may ask for, with what each is for a clinician: the paper's
-#: adaptive PID, or the same PID with fixed gains (the baseline it is compared with).
+#: The assist's control laws a trial may ask for: the paper's adaptive PID, and the same PID
+#: with fixed gains (the baseline it is compared with).
+ADAPTIVE_CONTROLLER = "adaptive"
+FIXED_GAIN_CONTROLLER = "fixed"
+#: Each law with what it is for a clinician.
 CONTROLLER_LAWS: dict[str, str] = {
-    "adaptive": "the adaptive PID",
-    "fixed": "the fixed-gain baseline, for comparison",
+    ADAPTIVE_CONTROLLER: "the adaptive PID",
+    FIXED_GAIN_CONTROLLER: "the fixed-gain baseline, for comparison",
 }
 CONTROLLERS: tuple[str, ...] = tuple(CONTROLLER_LAWS)
 #: The law of a trial that names none.
-DEFAULT_CONTROLLER = "adaptive"
+DEFAULT_CONTROLLER = ADAPTIVE_CONTROLLER
 
 
 @dataclass(frozen=True)
