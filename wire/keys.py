@@ -145,6 +145,11 @@ class Keys:
         """ModelAnnouncement of the task's current model."""
         return f"{self.prefix}/models/{validate_id(task, 'task')}/current"
 
+    @property
+    def all_current_models(self) -> str:
+        """Wildcard over every task's ModelAnnouncement (and current-model queryable)."""
+        return f"{self.prefix}/models/*/current"
+
     def model_version(self, task: str, model_id: str) -> str:
         """Queryable of one model blob."""
         validate_id(task, "task")

@@ -1,8 +1,8 @@
 """The assist service's trial and model logic, on a stand-in session (no router, no processes).
 
 The service is built on a fake zenoh session that records what it publishes; the test drives
-it as zenoh would (``_on_state`` / ``_on_session`` callbacks) and hands it verified models the
-way its model worker does (``_accept_model``). What is asserted is the commands it publishes:
+it as zenoh would (``loop.on_state`` / ``_on_session`` callbacks) and hands it verified models the
+way its model worker does (``fetcher.accept``). What is asserted is the commands it publishes:
 which model computed them (``model_version``), their flags, and whom they name.
 """
 
@@ -147,7 +147,7 @@ class Driver:
                 rows += ROW.pack(self.seq, self.seq * 1e-3, t, *ZERO3, *ZERO3, *ZERO3, 1.0, 0.0, 0.0,
                                  *ZERO3, *ZERO3, 0)  # fmt: skip
             self.messages += 1
-            self.service._on_state(_Sample(encode_batch(self.messages, time.time_ns(), trial_id, per_message,
+            self.service.loop.on_state(_Sample(encode_batch(self.messages, time.time_ns(), trial_id, per_message,
                                                         rows)))  # fmt: skip
         return [decode(p, ForceCommand) for p in self.commands_pub.payloads[first:]]
 
@@ -182,7 +182,7 @@ def _unassisted(cmds) -> bool:
 # -- the hazard: a trial of a task without a model, after one with a model ---------------------
 def test_a_trial_of_a_task_without_a_model_gets_no_assistance_after_a_trial_of_one_with(assist):
     drive, service = assist
-    service._accept_model("door", door_model(1))
+    service.fetcher.accept("door", door_model(1))
     drive.start(1, "door")
     door = drive.states(1, 50)
     assert _assisted(door, 1), door[:3]
@@ -200,7 +200,7 @@ def test_a_trial_of_a_task_without_a_model_gets_no_assistance_after_a_trial_of_o
 
 def test_the_fixed_gain_controller_and_back_never_carries_another_tasks_model(assist):
     drive, service = assist
-    service._accept_model("door", door_model(1))
+    service.fetcher.accept("door", door_model(1))
     drive.start(1, "door")  # the adaptive controller now holds the door model
     assert _assisted(drive.states(1, 20), 1)
     drive.start(2, "door", controller="fixed")
@@ -213,17 +213,17 @@ def test_the_fixed_gain_controller_and_back_never_carries_another_tasks_model(as
 
 def test_a_model_of_another_task_never_changes_the_running_trial(assist):
     drive, service = assist
-    service._accept_model("door", door_model(1))
+    service.fetcher.accept("door", door_model(1))
     drive.start(1, "cake")
     assert _unassisted(drive.states(1, 20))
-    service._accept_model("door", door_model(2))  # another task's new version: not for this trial
+    service.fetcher.accept("door", door_model(2))  # another task's new version: not for this trial
     after = drive.states(1, 50)
     assert _unassisted(after)
     assert not any(c.flags & CommandFlags.MODEL_SWAPPED for c in after)
 
     drive.start(2, "door")
     assert _assisted(drive.states(2, 20), 2)
-    service._accept_model("cake", cake_model(1))  # a cake model arrives during a door trial
+    service.fetcher.accept("cake", cake_model(1))  # a cake model arrives during a door trial
     after = drive.states(2, 50)
     assert _assisted(after, 2)
     assert not any(c.flags & CommandFlags.MODEL_SWAPPED for c in after)
@@ -234,7 +234,7 @@ def test_the_running_tasks_model_swaps_in_between_two_cycles(assist):
     drive.start(1, "cake")
     before = drive.states(1, 20)
     assert _unassisted(before)
-    service._accept_model("cake", cake_model(1))  # the first cake model, mid-trial
+    service.fetcher.accept("cake", cake_model(1))  # the first cake model, mid-trial
     after = drive.states(1, 20)
     assert all(c.model_version == 1 and not c.flags & CommandFlags.NO_MODEL for c in after)
     assert after[0].flags & CommandFlags.MODEL_SWAPPED
@@ -242,9 +242,9 @@ def test_the_running_tasks_model_swaps_in_between_two_cycles(assist):
 
     drive.start(2, "door")
     # Accepted after the start event but before the trial's first cycle: its first model, no swap.
-    service._accept_model("door", door_model(1))
+    service.fetcher.accept("door", door_model(1))
     v1 = drive.states(2, 20)
-    service._accept_model("door", door_model(2))
+    service.fetcher.accept("door", door_model(2))
     v2 = drive.states(2, 20)
     cmds = v1 + v2
     seqs = [c.seq for c in cmds]
@@ -257,9 +257,9 @@ def test_the_running_tasks_model_swaps_in_between_two_cycles(assist):
 def test_a_model_accepted_twice_is_one_swap_and_a_start_is_no_swap(assist):
     drive, service = assist
     door = door_model(1)
-    service._accept_model("door", door)
+    service.fetcher.accept("door", door)
     drive.start(1, "door")
-    service._accept_model("door", door)  # e.g. the announcement and the 'current' reply
+    service.fetcher.accept("door", door)  # e.g. the announcement and the 'current' reply
     cmds = drive.states(1, 20)
     assert _assisted(cmds, 1)
     assert not any(c.flags & CommandFlags.MODEL_SWAPPED for c in cmds)
@@ -267,7 +267,7 @@ def test_a_model_accepted_twice_is_one_swap_and_a_start_is_no_swap(assist):
 
 def test_commands_name_the_device_the_trial_its_task_the_sender_and_the_hold(assist):
     drive, service = assist
-    service._accept_model("door", door_model(3))
+    service.fetcher.accept("door", door_model(3))
     drive.start(5, "door")
     cmds = drive.states(5, 20)
     assert {(c.device_id, c.trial_id, c.task, c.sender, c.hold_s) for c in cmds} == {
@@ -278,7 +278,7 @@ def test_commands_name_the_device_the_trial_its_task_the_sender_and_the_hold(ass
 
 def test_one_command_answers_each_message_of_several_samples_with_its_last(assist):
     drive, service = assist
-    service._accept_model("door", door_model(1))
+    service.fetcher.accept("door", door_model(1))
     drive.start(1, "door")
     cmds = drive.states(1, 25, per_message=4)
     assert len(cmds) == 25 and _assisted(cmds, 1)
@@ -311,7 +311,7 @@ def test_command_hold_outside_0_to_1_s_is_refused(hold_s):
 
 def test_idle_states_and_states_of_a_trial_not_started_here_get_no_command(assist):
     drive, service = assist
-    service._accept_model("door", door_model(1))
+    service.fetcher.accept("door", door_model(1))
     assert drive.states(0, 20) == []  # no trial on the device
     drive.start(1, "door")
     assert _assisted(drive.states(1, 10), 1)
@@ -329,7 +329,7 @@ def _record(trial_id: int, task: str) -> TrialRecord:
 
 @pytest.mark.parametrize("joined_task,version", [("cake", 0), ("door", 1)])
 def test_a_joined_trial_uses_its_own_tasks_model_or_none(assist, monkeypatch, joined_task, version):
-    import assist.service as service_module
+    import assist.trial_join as join_module
 
     drive, service = assist
     asked = []
@@ -340,8 +340,8 @@ def test_a_joined_trial_uses_its_own_tasks_model_or_none(assist, monkeypatch, jo
         assert answer.wait(30.0)
         return _record(int(str(key).rsplit("/", 1)[-1]), joined_task)
 
-    monkeypatch.setattr(service_module, "call", device_record)
-    service._accept_model("door", door_model(1))
+    monkeypatch.setattr(join_module, "call", device_record)
+    service.fetcher.accept("door", door_model(1))
     drive.start(1, "door")  # the controller holds the door model ...
     assert _assisted(drive.states(1, 20), 1)
     # ... when trial 2 starts and its start event is lost: the service asks the device (worker).
@@ -350,7 +350,7 @@ def test_a_joined_trial_uses_its_own_tasks_model_or_none(assist, monkeypatch, jo
     assert service.stats["unknown_trial_states"] == 5
     answer.set()
     deadline = time.monotonic() + 30.0
-    while service._trial_id != 2:
+    while service.trial.trial_id != 2:
         assert time.monotonic() < deadline, "the worker never joined trial 2"
         time.sleep(0.01)
     assert asked == [KEYS.trial(2)]
@@ -455,7 +455,7 @@ def test_a_forged_or_tampered_model_is_refused_counted_and_the_last_good_one_kep
 
     drive, service, session, serve = signed_assist
     v1, v2 = door_packages
-    service._load(serve(v1, 1))  # the learner's genuine v1
+    service.fetcher.load(serve(v1, 1))  # the learner's genuine v1
     assert service.models["door"].model_id == v1.version_id
     drive.start(1, "door")
     assert all(c.model_version == 1 and not c.flags & CommandFlags.NO_MODEL for c in drive.states(1, 20))
@@ -465,15 +465,15 @@ def test_a_forged_or_tampered_model_is_refused_counted_and_the_last_good_one_kep
     forged = serve(v2, 2, key=Ed25519PrivateKey.generate())  # the right model, another key
     asked = len(session.asked)
     with caplog.at_level(logging.WARNING, logger="rehab.assist"):
-        service._load(forged)
-        service._load(forged)  # a second one: counted, not logged again
-        service._load(replace(genuine_v2, signature=b""))  # unsigned
-        service._load(replace(genuine_v2, version=7))  # the learner's signature of v2, re-labelled v7
+        service.fetcher.load(forged)
+        service.fetcher.load(forged)  # a second one: counted, not logged again
+        service.fetcher.load(replace(genuine_v2, signature=b""))  # unsigned
+        service.fetcher.load(replace(genuine_v2, version=7))  # the learner's signature of v2, re-labelled v7
         assert session.asked[asked:] == [], "a forged announcement made the assist fetch"
         body = bytearray(v2.to_bytes())
         body[len(body) // 2] ^= 0x01
-        service._load(serve(v2, 2, body=bytes(body)))  # genuine announcement, tampered blob
-        service._load(serve(v2, 2, body=v1.to_bytes()))  # genuine announcement, another package
+        service.fetcher.load(serve(v2, 2, body=bytes(body)))  # genuine announcement, tampered blob
+        service.fetcher.load(serve(v2, 2, body=v1.to_bytes()))  # genuine announcement, another package
         assert session.asked[asked:] == [v2_key, v2_key]
 
     counters = service.status_counters()
@@ -488,7 +488,7 @@ def test_a_forged_or_tampered_model_is_refused_counted_and_the_last_good_one_kep
     assert [w.split("(")[1].split(")")[0] for w in warnings] == ["bad_signature", "unsigned", "tampered"]
 
     # the positive control: the learner's genuine v2 is taken, between two cycles
-    service._load(serve(v2, 2))
+    service.fetcher.load(serve(v2, 2))
     swapped = drive.states(1, 20)
     assert [c.model_version for c in swapped] == [2] * 20 and swapped[0].flags & CommandFlags.MODEL_SWAPPED
     assert service.status_counters()["models_rejected"] == 6

@@ -28,6 +28,7 @@ def test_global_keys_and_custom_prefix():
     assert k.model_current("door") == "clinic1/rehab/models/door/current"
     assert k.model_version("cake", "ab12") == "clinic1/rehab/models/cake/versions/ab12"
     assert k.model_versions("door") == "clinic1/rehab/models/door/versions/*"
+    assert k.all_current_models == "clinic1/rehab/models/*/current"
     assert k.learner_control == "clinic1/rehab/learner/control"
     assert k.alive("gateway", "hd2-1") == "clinic1/rehab/alive/gateway/hd2-1"
     assert k.alive_any("assist") == "clinic1/rehab/alive/assist/*"
