@@ -17,6 +17,7 @@ from rehab.lifecycle import settle_heap, stop_event
 from wire.errors import InvalidIdError, InvalidSettingsError
 from wire.keys import Keys, validate_id
 from wire.network import NetworkSettings, add_network_arguments, gateway_link_settings
+from wire.tasks import TASK_NAMES
 
 log = logging.getLogger("rehab.gateway")
 
@@ -25,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Gateway flags plus the shared network flags."""
     parser.add_argument("--device", choices=("sim", "udp"), default="sim")
     parser.add_argument("--device-id", default="hd2-1")
-    parser.add_argument("--task", default="door", help="task rendered when idle (door, cake)")
+    parser.add_argument("--task", default="door", help=f"task rendered when idle ({', '.join(TASK_NAMES)})")
     parser.add_argument("--rate-hz", type=float, default=1000.0, help="device loop rate")
     parser.add_argument("--stream-rate-hz", type=float, default=250.0,
                         help="state messages per second, each carrying every sample since the "

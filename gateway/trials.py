@@ -18,7 +18,7 @@ from gateway.errors import TrialError
 from wire.keys import validate_id
 from wire.messages import SessionEvent, TrialRecord
 from wire.state_batch import COLUMNS, ROW
-from wire.tasks import CONTROLLERS
+from wire.tasks import CONTROLLERS, DEFAULT_CONTROLLER
 
 # The record's columns are the state stream's rows: one layout from the loop to the wire.
 _TRIAL_TIME = COLUMNS.index("trial_time_s")
@@ -41,7 +41,7 @@ class TrialParams:
     session_id: str = ""
     end_on_success: bool = True
     #: Assist control law for this trial, read by the assist service from the session event.
-    controller: str = "adaptive"
+    controller: str = DEFAULT_CONTROLLER
 
     @classmethod
     def from_request(cls, params: dict) -> "TrialParams":

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from wire.tasks import TASK_NAMES
+
 __all__ = ["add_arguments", "run"]
 
 
@@ -21,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fit on the built-in synthetic demonstration set (the default)")
     source.add_argument("--demos", metavar="DIR", type=Path,
                         help="fit on the .npz trials in DIR (see learner.demonstration_io)")
-    parser.add_argument("--task", choices=("door", "cake"), default="door",
+    parser.add_argument("--task", choices=TASK_NAMES, default="door",
                         help="synthetic task: door (p=q=1, 5x1600) or cake (p=q=2, 25x600); default door")
     parser.add_argument("--components", metavar="K", type=int, default=None,
                         help="number of Gaussian components (default: chosen by BIC over 1..10)")

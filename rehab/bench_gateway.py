@@ -46,6 +46,7 @@ from pathlib import Path
 
 from wire.codec import _new
 from wire.messages import ForceCommand
+from wire.tasks import TASK_NAMES
 
 RATE_HZ = 1000.0
 ASSIST_N = (2.0, 0.0, 0.0)
@@ -54,7 +55,7 @@ ASSIST_N = (2.0, 0.0, 0.0)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="scheduled window per round (default 10)")
     parser.add_argument("--rounds", type=int, default=3, help="rounds, each of every measurement (default 3)")
-    parser.add_argument("--task", default="door", help="task rendered (door, cake)")
+    parser.add_argument("--task", default="door", help=f"task rendered ({', '.join(TASK_NAMES)})")
     parser.add_argument("--person", default="patient-1", help="who holds the handle (default patient-1)")
     parser.add_argument("--process", action="store_true",
                         help="also the real `rehab gateway` process (idle, nobody subscribed) per round, "

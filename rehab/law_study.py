@@ -32,6 +32,7 @@ from simulator.device import SimulatedHD2
 from simulator.episode import _cycle, _Log, _n_steps, _record, generate_demonstrations
 from simulator.people import NOMINAL_DAMPING_N_S_M, NOMINAL_STIFFNESS_N_M, make_person
 from simulator.tasks import make_task
+from wire.tasks import DEFAULT_CONTROLLER, FIXED_GAIN_CONTROLLER
 
 # task -> (base seed, demonstrations, impairment sweep), as rehab demo --quick / the full demo
 QUICK = {"door": (1, 3, (0.0, 0.75)), "cake": (2, 4, (0.0, 0.75))}
@@ -114,12 +115,12 @@ def experiment(task_name: str, adaptive: AdaptivePidSettings, full: bool = False
     seed, _, levels = plan
     entries, sweep, k = [], [], 0
 
-    def go(person, assist, controller="adaptive", impairment=None):
+    def go(person, assist, controller=DEFAULT_CONTROLLER, impairment=None):
         nonlocal k
-        if controller == "fixed":
+        if controller == FIXED_GAIN_CONTROLLER:
             k -= 1  # the fixed-gain trial repeats the adaptive one's seed
         rec, perf = run_trial(task, prepared, person, seed * 1000 + 500 + k, assist,
-                              fixed if controller == "fixed" else adaptive, impairment)  # fmt: skip
+                              fixed if controller == FIXED_GAIN_CONTROLLER else adaptive, impairment)  # fmt: skip
         k += 1
         name = f"impairment-{impairment:.2f}" if impairment is not None else person
         entries.append(_entry(rec, perf, profile, name, assist, controller, impairment))
@@ -128,7 +129,7 @@ def experiment(task_name: str, adaptive: AdaptivePidSettings, full: bool = False
     for person in ("patient-1", "patient-2"):
         go(person, False)
         go(person, True)
-        go(person, True, "fixed")
+        go(person, True, FIXED_GAIN_CONTROLLER)
     go("healthy", True)
     for level in levels:
         e = go(None, True, impairment=level)

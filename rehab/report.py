@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from wire.tasks import DEFAULT_CONTROLLER, FIXED_GAIN_CONTROLLER
+
 __all__ = ["band_at", "trial_entry", "task_claims", "fixed_gain_comparison", "write_report"]
 
 BAND_SIGMAS = 2.0
@@ -86,7 +88,7 @@ _LIVE = ("force_rmse_n", "in_band_fraction", "patient_force_rmse_n", "patient_in
 
 
 def trial_entry(person: str, assist: bool, trial: dict, samples: dict | None, profile: dict,
-                impairment: float | None = None, controller: str = "adaptive") -> dict:
+                impairment: float | None = None, controller: str = DEFAULT_CONTROLLER) -> dict:
     """One row of ``report.json``'s ``trials``: the API's live measures, the series' extras."""
     metrics = dict(trial.get("metrics") or {})
     from_series = sample_measures(samples, profile) if samples else {}
@@ -111,7 +113,7 @@ def trial_entry(person: str, assist: bool, trial: dict, samples: dict | None, pr
     return entry
 
 
-def _find(trials: list[dict], person: str, assist: bool, controller: str = "adaptive") -> dict | None:
+def _find(trials: list[dict], person: str, assist: bool, controller: str = DEFAULT_CONTROLLER) -> dict | None:
     for t in trials:
         if t["person"] == person and t["assist"] == assist and (not assist or t["controller"] == controller) \
                 and t.get("impairment") is None:
@@ -181,7 +183,7 @@ def task_claims(trials: list[dict], sweep: list[dict]) -> dict:
         claims["assistance_never_falls_abruptly"] = {
             "holds": all(t.get("assist_dropouts") == 0 for t in nominal),
             "falls": by_trial("assist_dropouts"), "of_which_watchdog": by_trial("watchdog_dropouts")}
-    claims.update(fixed_gain_comparison(patients, assisted, {p: _find(trials, p, True, "fixed") for p in patients}))
+    claims.update(fixed_gain_comparison(patients, assisted, {p: _find(trials, p, True, FIXED_GAIN_CONTROLLER) for p in patients}))
     return claims
 
 
@@ -320,7 +322,7 @@ def figure_reproduction(task: str, profile: dict, trials: list[tuple[dict, dict]
                             label="therapist ±2σ")
             ax.plot(grid, mean[:, j], color="k", lw=1)
     for entry, samples in trials:
-        if not samples or entry.get("impairment") is not None or entry.get("controller") == "fixed":
+        if not samples or entry.get("impairment") is not None or entry.get("controller") == FIXED_GAIN_CONTROLLER:
             continue
         t, f, a, _ = _series(samples, axes)
         color = _COLORS.get(entry["person"], "#9467bd")
@@ -358,7 +360,7 @@ def figure_force_position(task: str, demos: list[dict], trials: list[tuple[dict,
             _, f, _, x = _series(d, axes)
             ax.plot(x[:, j] * 100, f[:, j], color="#bbbbbb", lw=1)
         for entry, samples in trials:
-            if not samples or entry.get("impairment") is not None or entry.get("controller") == "fixed":
+            if not samples or entry.get("impairment") is not None or entry.get("controller") == FIXED_GAIN_CONTROLLER:
                 continue
             _, f, a, x = _series(samples, axes)
             color = _COLORS.get(entry["person"], "#9467bd")

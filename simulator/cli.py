@@ -19,12 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
+from wire.tasks import TASK_NAMES
+
 __all__ = ["add_arguments", "run", "fit_quality"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register ``rehab simulate``'s options on ``parser``."""
-    parser.add_argument("--task", choices=("door", "cake", "both"), default="both")
+    parser.add_argument("--task", choices=(*TASK_NAMES, "both"), default="both")
     parser.add_argument("--out", type=Path, default=None, help="output directory (sets, models, summaries)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the demonstration set (default 0)")
     parser.add_argument("--trials", type=int, default=None,
@@ -107,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
                   f"full offline cycle (read, render, log, step) {cycle:.0f}×")
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        tasks = ("door", "cake") if args.task == "both" else (args.task,)
+        tasks = TASK_NAMES if args.task == "both" else (args.task,)
         for task_name in tasks:
             _print_summary(_simulate_task(task_name, args.out, args.seed, args.trials))
     return 0

@@ -163,7 +163,7 @@ class ReproductionCreate(_Request):
     seed: int | None = Field(None, ge=0, le=2**31 - 1, description="Simulator seed.")
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"person": "patient-1", "assist": True, "controller": "adaptive", "seed": 7}]})
+        {"person": "patient-1", "assist": True, "controller": DEFAULT_CONTROLLER, "seed": 7}]})
 
 
 class TrainCreate(_Request):
