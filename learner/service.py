@@ -26,7 +26,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from learner.model_package import ModelPackage
@@ -481,7 +480,7 @@ class LearnerService:
     def _op_model_profile(self, req, key) -> dict:
         """What a model learnt, for a clinician's figures: E[r|t] ± σ on a time grid and, for a
         1-D task, the E[r|h,t] surface with its σ over the demonstrated (h, t) range (Fig. 2)."""
-        from learner.time_reference import TimeReference
+        from learner.model_profile import model_profile
 
         task = self._task(req)
         version_id = str(req.params.get("version_id") or "")
@@ -497,26 +496,8 @@ class LearnerService:
             package = ModelPackage.from_bytes(self.registry.package_bytes(task, version_id))
         except RegistryError as exc:
             raise LookupError(str(exc)) from None
-        model = package.load_model()
-        lo, hi = model.time_range_s_
-        grid = np.linspace(lo, hi, n)
-        by_time = TimeReference.from_model(model)
-        moments = [by_time.predict_one(t) for t in grid]
-        out = {"task": task, "version_id": version_id, "axes": list(package.axes), "time_s": grid.tolist(),
-               "mean_n": [m.tolist() for m, _ in moments],
-               "std_n": [np.sqrt(np.clip(np.diagonal(c), 0, None)).tolist() for _, c in moments]}
-        if model.q_ == 1:
-            h_index = model.p_  # joint order [r, h, t]
-            mu_h = model.means_[:, h_index]
-            sd_h = np.sqrt(model.covariances_[:, h_index, h_index])
-            h_grid = np.linspace(float(np.min(mu_h - 2 * sd_h)), float(np.max(mu_h + 2 * sd_h)), 40)
-            t_grid = np.linspace(lo, hi, 40)
-            hh, tt = np.meshgrid(h_grid, t_grid)
-            mean, cov = model.predict(hh.reshape(-1, 1), tt.reshape(-1))
-            out["surface"] = {"hand_m": h_grid.tolist(), "time_s": t_grid.tolist(),
-                              "mean_n": mean[:, 0].reshape(hh.shape).tolist(),
-                              "std_n": np.sqrt(np.clip(cov[:, 0, 0], 0, None)).reshape(hh.shape).tolist()}
-        return out
+        return {"task": task, "version_id": version_id, "axes": list(package.axes),
+                **model_profile(package.load_model(), n)}
 
     def _op_promote(self, req, key) -> dict:
         try:
