@@ -20,6 +20,8 @@ its log in the test's temporary directory.
   teardown; ``bus_as(identity)`` — a session with another identity's certificate (e.g.
   ``assist-hd2-t`` to publish commands), closed at teardown.
 * ``wait_for(predicate, timeout_s, interval_s, what)`` — poll until truthy (returned) or fail.
+* ``raw_config(entries)`` — a zenoh Config from raw entries; ``never_connects(cfg, peers=...)`` —
+  True if a session with it never reaches a router (or a peer) within a settling time.
 * ``door_package(seed)`` — a door model package fitted on synthetic demonstrations.
 
 :class:`Router` and :class:`ServiceProcess` take a :class:`rehab.processes.ProcessGroup`, so a
@@ -37,7 +39,7 @@ import pytest
 from rehab.processes import ProcessGroup, free_port, port_open, wait_until
 
 __all__ = ["ROOT", "DEVICES", "free_port", "port_open", "wait_for", "door_package", "ServiceProcess",
-           "Router", "open_as", "matched_publisher"]
+           "Router", "open_as", "matched_publisher", "never_connects", "raw_config"]
 
 ROOT = Path(__file__).resolve().parents[2]
 #: Every device id an integration test runs a gateway or an assist for: the session's CA issues
@@ -53,6 +55,43 @@ def wait_for(predicate: Callable[[], T], timeout_s: float = 10.0, interval_s: fl
         return wait_until(predicate, timeout_s, what, poll_s=interval_s)
     except TimeoutError as exc:
         pytest.fail(str(exc))
+
+
+def raw_config(entries: dict):
+    """A zenoh Config from ``{key: value}`` entries as given (no validation of ours: a test of what
+    the router or a listener refuses needs configurations our settings would never build)."""
+    import json
+
+    import zenoh
+
+    cfg = zenoh.Config()
+    for key, value in entries.items():
+        cfg.insert_json5(key, json.dumps(value))
+    return cfg
+
+
+def never_connects(cfg, settle_s: float = 2.0, peers: bool = False) -> bool:
+    """True if a session with ``cfg`` never reaches a router (``peers``: a peer) within
+    ``settle_s``: either ``zenoh.open`` gives up (finite connect timeout) or the session stays
+    alone. A refused TLS handshake only logs, hence the polling."""
+    import time
+
+    import zenoh
+
+    try:
+        session = zenoh.open(cfg)
+    except zenoh.ZError:
+        return True
+    try:
+        reached = session.info.peers_zid if peers else session.info.routers_zid
+        deadline = time.monotonic() + settle_s
+        while time.monotonic() < deadline:
+            if reached():
+                return False
+            time.sleep(0.05)
+        return True
+    finally:
+        session.close()
 
 
 def door_package(seed: int):

@@ -16,11 +16,11 @@ from __future__ import annotations
 import time
 
 import pytest
-import zenoh
 
 from rehab.processes import ProcessGroup, free_port
-from tests.integration.conftest import ROOT, ServiceProcess, door_package, wait_for
-from tests.integration.test_secure_bus import SecureRouter, _no_connection, _raw_config, open_as
+from tests.integration.conftest import (ROOT, ServiceProcess, door_package, never_connects, raw_config,
+                                        wait_for)  # fmt: skip
+from tests.integration.test_secure_bus import SecureRouter, open_as
 from wire import encode_command
 from wire.keys import Keys
 from wire.network import NetworkSettings, assist_link_settings
@@ -81,32 +81,15 @@ def test_the_listener_takes_only_certificates_of_the_clinic_ca(linked):
             "listen/endpoints": [], "connect/timeout_ms": 2000, "connect/exit_on_failure": False}  # fmt: skip
     port = linked.link.rsplit(":", 1)[1]
     plain = {**base, "connect/endpoints": [f"tcp/127.0.0.1:{port}"]}
-    assert _no_link(_raw_config(plain)), "a plain TCP session reached the TLS listener"
+    assert never_connects(raw_config(plain), peers=True), "a plain TCP session reached the TLS listener"
     other = linked.other_pki.tls("assist-hd2-1")
     foreign = {**base, "connect/endpoints": [linked.link], "transport/link/protocols": ["tls"],
                "transport/link/tls": {"root_ca_certificate": other.root_ca, "enable_mtls": True,
                                       "connect_certificate": other.cert, "connect_private_key": other.key}}
-    assert _no_link(_raw_config(foreign)), "a certificate of another CA reached the listener"
+    assert never_connects(raw_config(foreign), peers=True), "a certificate of another CA reached the listener"
     no_cert = {**base, "connect/endpoints": [linked.link], "transport/link/protocols": ["tls"],
                "transport/link/tls": {"root_ca_certificate": str(linked.pki.ca), "enable_mtls": True}}
-    assert _no_link(_raw_config(no_cert)), "a session without a certificate reached the listener"
-
-
-def _no_link(cfg, settle_s: float = 2.0) -> bool:
-    """True if a peer session with ``cfg`` never gets a peer within ``settle_s``."""
-    try:
-        session = zenoh.open(cfg)
-    except zenoh.ZError:
-        return True
-    try:
-        deadline = time.monotonic() + settle_s
-        while time.monotonic() < deadline:
-            if session.info.peers_zid():
-                return False
-            time.sleep(0.05)
-        return True
-    finally:
-        session.close()
+    assert never_connects(raw_config(no_cert), peers=True), "a session without a certificate reached the listener"
 
 
 @pytest.mark.parametrize("intruder", ["stranger", "assist-hd2-2"])

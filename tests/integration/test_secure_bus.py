@@ -15,7 +15,6 @@ asserted, by ``rehab bench loop --bus tls,tcp`` (both ways in the same run, real
 
 from __future__ import annotations
 
-import json
 import shutil
 import threading
 import time
@@ -26,7 +25,8 @@ import pytest
 import zenoh
 
 from rehab.processes import ProcessGroup, free_port
-from tests.integration.conftest import ROOT, ServiceProcess, door_package, wait_for
+from tests.integration.conftest import (ROOT, ServiceProcess, door_package, never_connects, raw_config,
+                                        wait_for)  # fmt: skip
 from wire import encode_command, qos
 from wire.keys import Keys
 from wire.network import NetworkSettings, TlsSettings
@@ -100,42 +100,17 @@ def _text(sample) -> str:
     return sample.payload.to_bytes().decode(errors="replace")
 
 
-def _no_connection(cfg, settle_s: float = 2.0) -> bool:
-    """True if a session with ``cfg`` never reaches a router within ``settle_s``: either
-    ``zenoh.open`` gives up (finite connect timeout) or the session stays routerless."""
-    try:
-        session = zenoh.open(cfg)
-    except zenoh.ZError:
-        return True
-    try:
-        deadline = time.monotonic() + settle_s
-        while time.monotonic() < deadline:
-            if session.info.routers_zid():
-                return False
-            time.sleep(0.05)
-        return True
-    finally:
-        session.close()
-
-
-def _raw_config(entries: dict):
-    cfg = zenoh.Config()
-    for key, value in entries.items():
-        cfg.insert_json5(key, json.dumps(value))
-    return cfg
-
-
 # -- (a) who can connect ------------------------------------------------------------------
 def test_only_certificates_of_the_clinic_ca_connect(bus):
     base = {"mode": "client", "scouting/multicast/enabled": False, "connect/timeout_ms": 2000}
-    no_cert = _raw_config({**base, "connect/endpoints": [bus.endpoint],
+    no_cert = raw_config({**base, "connect/endpoints": [bus.endpoint],
                            "transport/link/tls": {"root_ca_certificate": str(bus.pki.ca)}})  # fmt: skip
-    plain_tcp = _raw_config({**base, "connect/endpoints": [f"tcp/127.0.0.1:{bus.port}"]})
+    plain_tcp = raw_config({**base, "connect/endpoints": [f"tcp/127.0.0.1:{bus.port}"]})
     other_ca = NetworkSettings(connect=(bus.endpoint,), tls=bus.other_pki.tls("assist-hd2-1"),
                                connect_timeout_ms=2000).to_zenoh_config()  # fmt: skip
     # trusts the router (our CA) but presents another CA's certificate of a granted CN
     other_cert, other_key = bus.other_pki.paths("api")
-    mixed = _raw_config({**base, "connect/endpoints": [bus.endpoint], "transport/link/protocols": ["tls"],
+    mixed = raw_config({**base, "connect/endpoints": [bus.endpoint], "transport/link/protocols": ["tls"],
                          "transport/link/tls": {"root_ca_certificate": str(bus.pki.ca), "enable_mtls": True,
                                                 "connect_certificate": str(other_cert),
                                                 "connect_private_key": str(other_key)}})  # fmt: skip
@@ -149,7 +124,7 @@ def test_only_certificates_of_the_clinic_ca_connect(bus):
                               connect_timeout_ms=2000).to_zenoh_config()  # fmt: skip
     for name, cfg in [("no certificate", no_cert), ("plain tcp", plain_tcp), ("another CA", other_ca),
                       ("another CA's client cert", mixed), ("an expired certificate", expired)]:
-        assert _no_connection(cfg), f"a client with {name} reached the router"
+        assert never_connects(cfg), f"a client with {name} reached the router"
     # zenoh #2425: the listener must still accept valid clients after failed handshakes
     session = open_as(bus.endpoint, bus.pki.tls("api"), timeout_s=10.0)
     try:
