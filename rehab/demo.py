@@ -61,10 +61,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--insecure", action="store_true",
                         help="run the bus on plain TCP without TLS or access control (warns); by "
                              "default a throwaway clinic CA in the run folder secures every link")
-    parser.add_argument("--via-router", action="store_true",
-                        help="send each device's state and commands through the router; by default "
-                             "(secure runs) each gateway listens for its own assist on a direct mTLS "
-                             "link (--assist-listen / --gateway-connect), the router keeping the rest")
+    parser.add_argument("--device-links", action="store_true",
+                        help="each gateway listens for its own assist on a direct mTLS link "
+                             "(--assist-listen / --gateway-connect; secure runs only), the router "
+                             "keeping the rest; by default state and commands go through the router")
 
 
 class Progress:
@@ -223,7 +223,7 @@ def _admin_token(db: Path, log_dir: Path) -> str:
 
 
 def start_topology(group: ProcessGroup, run_dir: Path, plans: list[TaskPlan], min_demos: int,
-                   device_links: bool = True) -> tuple[str, str]:  # fmt: skip
+                   device_links: bool = False) -> tuple[str, str]:  # fmt: skip
     """Router, one gateway + assist per task, learner, API; returns (api url, admin token).
 
     With the group's credentials every link is mTLS and the router enforces the access control;
@@ -288,10 +288,12 @@ def run(args: argparse.Namespace) -> int:
     progress = Progress(plans)
     experiments = [Experiment(p, f"hd2-{p.task}", args.seed + i) for i, p in enumerate(plans)]
     failures: list[str] = []
+    # Off by default: with the links, cake patient-2's adaptive trial failed to complete in 2 of
+    # 2 quick demos at load ~10 (through the router: completed in 2 of 2); not yet understood.
+    links = credentials is not None and args.device_links  # the direct links need TLS
     t0 = time.monotonic()
     try:
         progress.say(plans[0].task, "starting router, gateways, assist services, learner and REST service")
-        links = not args.via_router
         url, token = start_topology(group, run_dir, plans, min(p.demonstrations for p in plans), links)
         bus = "plain TCP (--insecure)" if credentials is None else f"mTLS + access control, CA in {credentials.directory}"
         if credentials is not None:
@@ -332,7 +334,8 @@ def run(args: argparse.Namespace) -> int:
         failures.append(proc.describe_exit())
     bus = {"secure": credentials is not None, "transport": "tls" if credentials is not None else "tcp",
            "access_control": credentials is not None,
-           "ca": str(credentials.directory) if credentials is not None else None}
+           "ca": str(credentials.directory) if credentials is not None else None,
+           "device_links": links}
     report = build_report(experiments, run_dir, variant, started_at, time.monotonic() - t0, failures, bus)
     print_summary(report)
     print(f"\nrun folder: {run_dir} (report.json, summary.md, figures, logs/); services stopped: {codes}")

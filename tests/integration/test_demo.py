@@ -41,8 +41,9 @@ def test_report_shape(report):
     assert (out / "summary.md").read_text().count("| patient-1 |") >= 2
     assert "=== summary ===" in stdout
     # the default path is the clinic's: mTLS on every link and the router's access control
+    # (the device links are an option: --device-links)
     assert body["bus"] == {"secure": True, "transport": "tls", "access_control": True,
-                           "ca": str(out / "pki")}
+                           "ca": str(out / "pki"), "device_links": False}
 
 
 @pytest.mark.parametrize("task", ["door", "cake"])
