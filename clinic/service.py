@@ -103,6 +103,9 @@ class SessionService:
                                        else float(device_lost_deadline_s))
         self.reconcile_every_s, self.monotonic = reconcile_every_s, monotonic
         self._events = ThreadPoolExecutor(max_workers=1, thread_name_prefix="clinic-events")
+        # the catch-up question to a learner back: on its own worker, so trial ends never queue
+        # behind it (it asks the learner once per unconfirmed demonstration, each bounded)
+        self._rechecks = ThreadPoolExecutor(max_workers=1, thread_name_prefix="clinic-recheck")
         self._born = monotonic()
         self._since: dict[str, float] = {}  # running trial -> its start or last blip (monotonic)
         self._reconcile_lock = threading.Lock()
@@ -129,10 +132,13 @@ class SessionService:
             reconciler = self._reconciler
         if reconciler is not None and reconciler is not threading.current_thread():
             reconciler.join(timeout=5.0)
+        self._rechecks.shutdown(wait=False, cancel_futures=True)
         self._events.shutdown(wait=True, cancel_futures=False)
 
     def drain(self, timeout_s: float = 5.0) -> None:
-        """Wait until every queued bus event has been applied (tests, shutdown)."""
+        """Wait until every queued bus event and catch-up question has been applied (tests,
+        shutdown)."""
+        self._rechecks.submit(lambda: None).result(timeout=timeout_s)
         self._events.submit(lambda: None).result(timeout=timeout_s)
 
     # ---------------------------------------------------------------- people
@@ -339,10 +345,11 @@ class SessionService:
     def on_learner_online(self) -> None:
         """Bus callback (any thread): a learner came online. A demonstration that ended while
         no learner confirmed its recording may be held by it already (caught up before this
-        service listened, e.g. across an api restart): ask once, in the event worker. What it
-        catches up from the device's record later it tells (:meth:`on_recording_stored`)."""
+        service listened, e.g. across an api restart): ask once, on its own worker (trial
+        ends do not wait for it). What it catches up from the device's record later it tells
+        (:meth:`on_recording_stored`)."""
         if not self._closing.is_set():
-            self._submit(self._recheck_quietly)
+            self._submit(self._recheck_quietly, executor=self._rechecks)
 
     def on_recording_stored(self, stored: busmod.RecordingStored) -> None:
         """Bus callback (any thread): the learner stored a recording. If it is that of a
@@ -350,9 +357,9 @@ class SessionService:
         if not self._closing.is_set():
             self._submit(self._apply_recording_stored, stored)
 
-    def _submit(self, fn, *args) -> None:
+    def _submit(self, fn, *args, executor: ThreadPoolExecutor | None = None) -> None:
         try:
-            self._events.submit(fn, *args)
+            (executor or self._events).submit(fn, *args)
         except RuntimeError:  # closing
             pass
 
