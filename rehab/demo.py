@@ -24,11 +24,12 @@ from pathlib import Path
 from rehab.clinic_client import ApiError, ClinicClient
 from rehab.processes import ProcessGroup, ServiceDied, free_port, wait_until
 from rehab.report import figure_force_position, figure_model, figure_reproduction, task_claims, trial_entry, write_report
+from wire.tasks import DEFAULT_CONTROLLER, FIXED_GAIN_CONTROLLER, TASKS
 
 THERAPIST = "T-001"
 PATIENT_IDS = {"patient-1": "P-001", "patient-2": "P-002", "healthy": "P-003", "sweep": "P-010"}
 # Seconds of real time a trial takes at most (the task's time limit) — for "time left".
-TRIAL_SECONDS = {"door": 16.0, "cake": 6.0}
+TRIAL_SECONDS = {name: spec.time_limit_s for name, spec in TASKS.items()}
 
 
 @dataclass(frozen=True)
@@ -173,14 +174,14 @@ def run_experiment(client: ClinicClient, exp: Experiment, progress: Progress, gr
 
     def reproduce(session_id: str, person: str, assist: bool, impairment=None, controller=None, k=0) -> None:
         label = f"{person}{'' if impairment is None else f' impairment {impairment:.2f}'} " \
-                f"{'assisted' if assist else 'unassisted'}{' (fixed gains)' if controller == 'fixed' else ''}"
+                f"{'assisted' if assist else 'unassisted'}{' (fixed gains)' if controller == FIXED_GAIN_CONTROLLER else ''}"
         trial = _run_trial(client, exp, progress, group,
                            lambda: client.start_reproduction(session_id, person if impairment is None else "patient-1",
                                                              assist, impairment, seed=seed * 1000 + 500 + k,
                                                              controller=controller), label)
         samples = _samples(client, trial)
         entry = trial_entry(person, assist, trial, None if "error" in samples else samples, exp.profile,
-                            impairment, controller or "adaptive")
+                            impairment, controller or DEFAULT_CONTROLLER)
         exp.trials.append((entry, None if "error" in samples else samples))
 
     k = 0
@@ -194,7 +195,7 @@ def run_experiment(client: ClinicClient, exp: Experiment, progress: Progress, gr
         reproduce(session["session_id"], person, True, k=k)
         if plan.fixed_gain_comparison:
             try:  # the same person, seed and model as the adaptive trial: only the law differs
-                reproduce(session["session_id"], person, True, controller="fixed", k=k)
+                reproduce(session["session_id"], person, True, controller=FIXED_GAIN_CONTROLLER, k=k)
             except ApiError as exc:
                 exp.notes.append(f"fixed-gain comparison unavailable: {exc}")
         k += 1
@@ -386,7 +387,7 @@ def print_summary(report: dict) -> None:
             def f(v, d=2):
                 return "   –  " if v is None else f"{v:6.{d}f}"
             who = t["person"]
-            mode = ("fixed" if t.get("controller") == "fixed" else "yes") if t["assist"] else "no"
+            mode = (FIXED_GAIN_CONTROLLER if t.get("controller") == FIXED_GAIN_CONTROLLER else "yes") if t["assist"] else "no"
             print(f"  {who:22s} {mode:8s} {'yes' if t['completed'] else 'no':5s} {f(t['force_rmse_n'])} "
                   f"{f(t['in_band_fraction'])} {f(t['mean_assist_n']):>7s} {f(t['peak_assist_n'])} {f(t['patient_share'])}")
         for name, claim in body["claims"].items():
