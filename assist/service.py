@@ -76,9 +76,11 @@ class AssistServiceSettings:
 
 
 def _controllers(pid: AdaptivePidSettings) -> dict[str, AssistController]:
-    """One controller per law a trial may ask for (``wire.tasks.CONTROLLERS``)."""
-    adaptive = {ADAPTIVE_CONTROLLER: True, FIXED_GAIN_CONTROLLER: False}
-    return {name: AssistController(replace(pid, adaptive=adaptive[name])) for name in CONTROLLERS}
+    """One controller per law a trial may ask for (``wire.tasks.CONTROLLERS``): the adaptive law
+    runs ``pid`` as given (``rehab assist --fixed-gains`` fixes its gains too), the fixed-gain
+    law the same PID with its gains held."""
+    laws = {ADAPTIVE_CONTROLLER: pid, FIXED_GAIN_CONTROLLER: replace(pid, adaptive=False)}
+    return {name: AssistController(laws[name]) for name in CONTROLLERS}
 
 
 class AssistService:

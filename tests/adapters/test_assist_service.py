@@ -303,6 +303,21 @@ def test_each_instance_draws_its_own_sender_and_holds_commands_as_configured():
             s.close()
 
 
+@pytest.mark.parametrize("adaptive", [True, False])
+def test_each_law_a_trial_may_ask_for_has_its_controller_and_fixed_gains_fix_every_law(adaptive):
+    """``rehab assist --fixed-gains`` (the service's PID with ``adaptive=False``) holds the gains
+    of every trial, whichever law it names; the fixed-gain law always holds them."""
+    from assist.adaptive_pid import AdaptivePidSettings
+    from wire.tasks import CONTROLLERS, FIXED_GAIN_CONTROLLER
+
+    service = AssistService(FakeSession(), KEYS, replace(NEVER_LATE, pid=AdaptivePidSettings(adaptive=adaptive)))
+    try:
+        laws = {name: c.settings.adaptive for name, c in service._controllers.items()}
+    finally:
+        service.close()
+    assert laws == {name: adaptive and name != FIXED_GAIN_CONTROLLER for name in CONTROLLERS}
+
+
 @pytest.mark.parametrize("hold_s", [0.0, -0.008, 1.5, math.nan, math.inf])
 def test_command_hold_outside_0_to_1_s_is_refused(hold_s):
     with pytest.raises(ValueError, match="command_hold_s"):
