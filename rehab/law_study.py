@@ -1,9 +1,12 @@
 """The assistance law, studied offline: the quick (or full) demo's reproduction phase in one
 process, on real MuJoCo physics, with any ``AdaptivePidSettings`` override (issue 14).
 
-    python -m rehab.law_study door|cake [--full] [key=value ...]
+    python -m rehab.law_study door|cake [--full] [--components K] [--seeds N] [key=value ...]
 
-e.g. ``python -m rehab.law_study cake lag_tolerance_s=0.5 recentre_per_s=1.5``. Same seeds and
+e.g. ``python -m rehab.law_study cake lag_tolerance_s=0.5 recentre_per_s=1.5``. ``--components``
+fits the model at a given K instead of the held-out choice (the full demo's live door once came
+out at K = 2); ``--seeds N`` runs each patient on the demo's seed and the N − 1 after it, the
+adaptive law against the fixed one on the same seed, and prints the share gains. Same seeds and
 plans as ``rehab demo`` (door base seed 1, cake 2; demonstrations seed·1000+i; reproduction k:
 seed·1000+500+k, the fixed-gain trial on the adaptive trial's seed), the assist's real
 controller fed 4-sample batches one stream period late, trials ending on success (checked every
@@ -39,12 +42,13 @@ QUICK = {"door": (1, 3, (0.0, 0.75)), "cake": (2, 4, (0.0, 0.75))}
 FULL = {"door": (1, 5, (0.0, 0.25, 0.5, 0.75)), "cake": (2, 25, (0.0, 0.25, 0.5, 0.75))}
 
 
-def fit_model(task_name: str, plan: tuple) -> tuple:
-    """(task, prepared model, model, force profile, fit seconds) from the plan's demonstrations."""
+def fit_model(task_name: str, plan: tuple, components: int | None = None) -> tuple:
+    """(task, prepared model, model, force profile, fit seconds) from the plan's demonstrations
+    (K by the learner's held-out selection, or ``components``)."""
     seed, n, _ = plan
     task = make_task(task_name)
     t0 = time.perf_counter()
-    model = ImpedanceModel(random_state=0, min_trials=2).fit(
+    model = ImpedanceModel(n_components=components, random_state=0, min_trials=2).fit(
         generate_demonstrations(task_name, n_trials=n, seed=seed))
     fit_s = time.perf_counter() - t0
     grid = np.linspace(*model.time_range_s_, 400)
@@ -106,11 +110,12 @@ def _entry(rec, perf: dict, profile: dict, person: str, assist: bool, controller
                        impairment, controller)  # fmt: skip
 
 
-def experiment(task_name: str, adaptive: AdaptivePidSettings, full: bool = False) -> dict:
+def experiment(task_name: str, adaptive: AdaptivePidSettings, full: bool = False,
+               components: int | None = None) -> dict:  # fmt: skip
     """The demo's reproduction set for one task: each patient unassisted, adaptive and fixed
     (same seed), the healthy control, the impairment sweep; with the report's claims."""
     plan = (FULL if full else QUICK)[task_name]
-    task, prepared, model, profile, fit_s = fit_model(task_name, plan)
+    task, prepared, model, profile, fit_s = fit_model(task_name, plan, components)
     fixed = replace(adaptive, adaptive=False)
     seed, _, levels = plan
     entries, sweep, k = [], [], 0
@@ -139,6 +144,43 @@ def experiment(task_name: str, adaptive: AdaptivePidSettings, full: bool = False
             "entries": entries, "sweep": sweep, "claims": task_claims(entries, sweep)}
 
 
+#: Where each patient's assisted trials sit in the demo's order of reproductions (see experiment).
+_PATIENT_TRIAL = {"patient-1": 1, "patient-2": 3}
+
+
+def seed_sweep(task_name: str, adaptive: AdaptivePidSettings, n_seeds: int, full: bool = False,
+               components: int | None = None) -> dict:  # fmt: skip
+    """Each patient on the demo's seed and the ``n_seeds`` − 1 after it: the adaptive law's
+    patient share gain over the fixed law on the same person, seed and model (None where either
+    trial did not complete)."""
+    plan = (FULL if full else QUICK)[task_name]
+    task, prepared, model, profile, _ = fit_model(task_name, plan, components)
+    fixed = replace(adaptive, adaptive=False)
+    gains: dict[str, list] = {}
+    for person, k in _PATIENT_TRIAL.items():
+        first = plan[0] * 1000 + 500 + k
+        for seed in range(first, first + n_seeds):
+            shares = []
+            for settings, controller in ((adaptive, "adaptive"), (fixed, "fixed")):
+                rec, perf = run_trial(task, prepared, person, seed, True, settings)
+                e = _entry(rec, perf, profile, person, True, controller, None)
+                shares.append(e["patient_share"] if e["completed"] else None)
+            gain = None if None in shares else shares[0] - shares[1]
+            gains.setdefault(person, []).append({"seed": seed, "adaptive": shares[0], "fixed": shares[1],
+                                                 "gain": gain})  # fmt: skip
+    return {"task": task_name, "components": int(model.n_components_), "gains": gains}
+
+
+def _print_sweep(result: dict) -> None:
+    print(f"\n== {result['task']}: K={result['components']}, share gain adaptive - fixed per seed")
+    for person, rows in result["gains"].items():
+        done = [r["gain"] for r in rows if r["gain"] is not None]
+        cells = " ".join("  n/c " if r["gain"] is None else f"{r['gain']:+.3f}" for r in rows)
+        summary = (f"min {min(done):+.3f} median {float(np.median(done)):+.3f} max {max(done):+.3f}, "
+                   f">= 0.05 on {sum(g >= 0.05 for g in done)}") if done else "none completed"  # fmt: skip
+        print(f"  {person}: {cells}\n    {len(done)}/{len(rows)} both completed; {summary}")
+
+
 def _overrides(pairs: list[str]) -> dict:
     known = {f.name: f.type for f in fields(AdaptivePidSettings)}
     out = {}
@@ -146,7 +188,8 @@ def _overrides(pairs: list[str]) -> dict:
         key, sep, value = pair.partition("=")
         if not sep or key not in known:
             raise SystemExit(f"not an AdaptivePidSettings override: {pair!r} (known: {sorted(known)})")
-        out[key] = value.lower() in ("1", "true", "yes") if "bool" in str(known[key]) else float(value)
+        kind = str(known[key])
+        out[key] = value.lower() in ("1", "true", "yes") if "bool" in kind else (value if "str" in kind else float(value))
     return out
 
 
@@ -170,8 +213,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("task", choices=sorted(QUICK))
     parser.add_argument("overrides", nargs="*", help="AdaptivePidSettings key=value")
     parser.add_argument("--full", action="store_true", help="the full demo's plan (slower)")
-    args = parser.parse_args(argv)
-    _print(experiment(args.task, replace(AdaptivePidSettings(), **_overrides(args.overrides)), args.full))
+    parser.add_argument("--components", type=int, default=None, help="fit at this K (default: held-out choice)")
+    parser.add_argument("--seeds", type=int, default=0, help="share gains of each patient over this many seeds")
+    args = parser.parse_intermixed_args(argv)
+    settings = replace(AdaptivePidSettings(), **_overrides(args.overrides))
+    if args.seeds > 0:
+        _print_sweep(seed_sweep(args.task, settings, args.seeds, args.full, args.components))
+    else:
+        _print(experiment(args.task, settings, args.full, args.components))
     return 0
 
 

@@ -1,0 +1,26 @@
+"""The offline law study's command line (rehab.law_study): what it passes on, without physics."""
+
+import pytest
+
+from rehab import law_study
+
+
+def test_overrides_keep_each_setting_s_type():
+    out = law_study._overrides(["lag_tolerance_s=0.5", "adaptive=false", "coupling=gains"])
+    assert out == {"lag_tolerance_s": 0.5, "adaptive": False, "coupling": "gains"}
+    with pytest.raises(SystemExit, match="not an AdaptivePidSettings override"):
+        law_study._overrides(["no_such_setting=1"])
+
+
+def test_options_and_overrides_may_come_in_any_order(monkeypatch):
+    seen = {}
+    monkeypatch.setattr(law_study, "seed_sweep", lambda *a: seen.setdefault("sweep", a) and {})
+    monkeypatch.setattr(law_study, "_print_sweep", lambda result: None)
+    monkeypatch.setattr(law_study, "experiment", lambda *a: seen.setdefault("experiment", a) and {})
+    monkeypatch.setattr(law_study, "_print", lambda result: None)
+    law_study.main(["cake", "--full", "recentre_per_s=1.5", "--seeds", "4", "--components", "2"])
+    task, settings, n_seeds, full, components = seen["sweep"]
+    assert (task, settings.recentre_per_s, n_seeds, full, components) == ("cake", 1.5, 4, True, 2)
+    law_study.main(["door", "lag_tolerance_s=0.5"])
+    task, settings, full, components = seen["experiment"]
+    assert (task, settings.lag_tolerance_s, full, components) == ("door", 0.5, False, None)
