@@ -10,6 +10,7 @@ with the reason — never silently thinned.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -54,14 +55,21 @@ class RecordedTrial:
     def to_demonstration(
         self, axes: tuple[int, ...], stiffness_n_m, damping_n_s_m, rate_hz: float = 100.0
     ) -> Demonstration:
-        """The trial on the task axes, decimated to ``rate_hz`` (the paper logs at 100 Hz)."""
+        """The trial on the task axes, decimated to ``rate_hz`` (the paper logs at 100 Hz).
+
+        The samples kept are the rows nearest the moments k / ``rate_hz`` of the trial's own
+        clock (t = 0 at its first sample on the device), not every n-th row: a recording stored
+        before the learner checked the device's row count (``complete_for``) may lack the
+        trial's first few rows, and every n-th row from there sampled that demonstration a few
+        ms off the others' grid — enough to move the held-out selection of K (a full demo's
+        door: K = 2 live against K = 3 on the same seeds offline, issue 14).
+        """
         t = self.trial_time_s
         if t.size < 2:
             raise RecordingRefused(f"trial {self.trial_uid} has {t.size} sample(s); at least 2 are needed")
         native = (t.size - 1) / max(t[-1] - t[0], 1e-9)
-        step = max(1, int(round(native / rate_hz)))
         ix = np.array(axes, dtype=int)
-        sl = slice(None, None, step)
+        sl = _grid_rows(t, rate_hz, 0.5 / native) if native / rate_hz >= 1.5 else slice(None)
         return Demonstration(
             time_s=t[sl],
             position_m=self.position_m[sl][:, ix],
@@ -73,6 +81,18 @@ class RecordedTrial:
             trial_id=self.trial_uid,
             meta={"source": self.source, **self.meta},
         )
+
+
+def _grid_rows(t: np.ndarray, rate_hz: float, slack_s: float) -> np.ndarray:
+    """Indices of the rows of ``t`` (increasing) nearest the moments k / ``rate_hz`` that lie
+    within the recording (give or take ``slack_s``, half a native sample), each row within half
+    a period of its moment."""
+    period = 1.0 / rate_hz
+    grid = np.arange(math.ceil((t[0] - slack_s) / period), math.floor((t[-1] + slack_s) / period) + 1) * period
+    after = np.clip(np.searchsorted(t, grid), 1, t.size - 1)
+    nearest = np.where(np.abs(t[after] - grid) < np.abs(t[after - 1] - grid), after, after - 1)
+    keep = np.abs(t[nearest] - grid) <= 0.5 * period
+    return np.unique(nearest[keep])
 
 
 class TrialRecording:

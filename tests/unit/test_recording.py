@@ -78,3 +78,21 @@ def test_the_device_s_row_count_confirms_a_whole_stream():
     assert rec.complete_for({"n_rows": 1000}) and rec.finish({"n_rows": 1000}).n_samples == 1000
     assert rec.complete_for({}) and rec.complete_for(None)  # an older gateway: the sequence alone
     assert rec.complete_for({"n_rows": True})  # not a count
+
+
+def test_a_recording_missing_its_first_rows_is_sampled_on_the_same_moments():
+    # A recording stored before the learner checked the device's row count may begin a few ms
+    # into the trial: its 100 Hz samples must fall on the moments of a complete recording's
+    # (t = k·10 ms of the trial clock), not every 10th row from wherever it began — that put the
+    # full demo's door demonstrations 4–8 ms off each other's grid and moved the held-out choice
+    # of K (issue 14).
+    complete = TrialRecording("t7", "door", "hd2-1", "s1")
+    fill(complete, range(100, 1100))
+    late = TrialRecording("t8", "door", "hd2-1", "s1")
+    fill(late, range(104, 1100))
+    kw = dict(axes=(0,), stiffness_n_m=200.0, damping_n_s_m=5.0, rate_hz=100)
+    full = complete.finish().to_demonstration(**kw)
+    part = late.finish().to_demonstration(**kw)
+    assert np.allclose(full.time_s, np.arange(100) * 0.01)
+    assert np.allclose(part.time_s, np.arange(1, 100) * 0.01)  # t = 0 was not recorded
+    assert np.array_equal(part.force_n, full.force_n[1:])
