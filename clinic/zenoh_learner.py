@@ -1,0 +1,272 @@
+"""The learner client of :class:`clinic.zenoh_bus.ZenohBus`: recordings (the learner's
+RecordingEvents, and the fallback question), training jobs, model versions, a trial's samples."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from clinic import bus as busmod
+from clinic import wire_mapping as wm
+from clinic.zenoh_state import _Trial
+from wire.messages import RecordingEvent
+from wire.rpc import PeerUnavailable, RemoteError, call
+
+log = logging.getLogger("clinic.zenoh_bus")
+
+
+class LearnerClient:
+    """The learner: recordings (its RecordingEvents, the fallback question), training
+    jobs, model versions and a trial's samples.
+
+    A part of :class:`clinic.zenoh_bus.ZenohBus` (it holds the session, the lock and the
+    records its ``__init__`` makes); not used on its own."""
+
+    def _on_recording(self, sample) -> None:
+        event = self.counters["recording"].try_decode(sample.payload.to_bytes(), RecordingEvent)
+        if event is None:
+            return
+        with self._lock:
+            self._recording_events[event.trial_uid] = event
+            self._recording_events.move_to_end(event.trial_uid)
+            while len(self._recording_events) > 512:
+                self._recording_events.popitem(last=False)
+            self._recording_arrived.notify_all()
+        if event.event != "stored":
+            return
+        stored = busmod.RecordingStored(event.device_id, event.trial_id, event.session_id,
+                                        event.trial_uid, event.n_samples, event.source,
+                                        wm.uid_started_ms(event.trial_uid))
+        for callback in self._callbacks(self._stored_callbacks):
+            try:
+                callback(stored)
+            except Exception:  # noqa: BLE001 - one bad callback must not lose it for others
+                log.exception("recording-stored callback failed")
+
+    def on_recording_stored(self, callback) -> None:
+        """``callback(RecordingStored)`` (any thread, must return quickly) for each recording
+        the learner says it stored (its RecordingEvent on ``{p}/learner/recordings``)."""
+        with self._lock:
+            self._stored_callbacks.append(callback)
+
+    def _learner(self, op: str, params: dict, unknown: type[busmod.BusError] = busmod.UnknownModel) -> dict:
+        try:
+            return call(self.session, self.keys.learner_control, op, params, self.timeout_s)
+        except PeerUnavailable:
+            raise busmod.BusTimeout(f"the learner did not answer {op!r} within {self.timeout_s} s") from None
+        except RemoteError as exc:
+            if exc.error.startswith("ValueError: unknown task"):
+                raise busmod.UnknownModel(exc.error.partition(": ")[2]) from None
+            raise wm.bus_error_of(exc.error, unknown) from None
+
+    def _learner_online(self) -> bool:
+        with self._lock:
+            return bool(self._live.learners)
+
+    def start_recording(self, device_id: str, session_id: str, trial_id: str) -> None:
+        if not self._learner_online():
+            self._prime_liveliness(self.keys.alive_any("learner"), 0.5)
+            if not self._learner_online():
+                raise busmod.Refused("no learner service is online: the demonstration would not be recorded")
+        with self._lock:
+            self._trials[trial_id] = _Trial(device_id, session_id, "demonstration")
+
+    def _uid(self, trial: _Trial) -> str | None:
+        if trial.device_trial_id is None:
+            return None
+        if trial.started_ns is None:
+            started = self._started.get((trial.device_id, trial.device_trial_id))
+            if started is not None and started[0] == trial.session_id:
+                trial.started_ns = started[1]
+        if trial.started_ns is None:
+            return None
+        return wm.learner_uid(trial.device_id, trial.device_trial_id, trial.started_ns)
+
+    def stop_recording(self, trial_id: str) -> busmod.RecordingResult:
+        with self._lock:
+            trial = self._trials.get(trial_id)
+            uid = self._uid(trial) if trial else None
+        if trial is None or trial.device_trial_id is None:
+            return busmod.RecordingResult(trial_id, False, "the trial never started on the device")
+        deadline = time.monotonic() + self.recording_timeout_s
+        ask_at = time.monotonic() + self.recording_retry_s  # the learner's event usually comes first
+        while True:
+            if not self._learner_online():
+                return busmod.RecordingResult(trial_id, False, "the learner went offline before it "
+                                              "stored the recording (restart it and repeat the trial)")
+            with self._lock:
+                told = self._recording_told(trial_id, uid, trial.device_id, trial.device_trial_id)
+            if told is not None:
+                return told
+            now = time.monotonic()
+            if now >= ask_at:  # the fallback: an event missed (or published before we listened)
+                ask_at = now + self.recording_retry_s
+                answer = self._learner("trials", {"session_id": trial.session_id})
+                found = self._recording_in(trial_id, answer.get("trials", []), uid, trial.device_id,
+                                           trial.device_trial_id)
+                if found is not None:
+                    return found
+                refused = answer.get("refused", {})
+                if uid is not None and uid in refused:
+                    return busmod.RecordingResult(trial_id, False, str(refused[uid]), recording_id="")
+            if now > deadline:
+                raise busmod.BusTimeout(f"the learner stored no recording of trial {trial_id} "
+                                        f"within {self.recording_timeout_s} s")
+            with self._lock:
+                if self._recording_told(trial_id, uid, trial.device_id, trial.device_trial_id) is None:
+                    self._recording_arrived.wait(max(0.0, min(ask_at, deadline) - now))
+
+    def _recording_told(self, trial_id: str, uid: str | None, device_id: str,
+                        device_trial_id: int) -> busmod.RecordingResult | None:
+        """The verdict the learner's RecordingEvents gave on ``trial_id`` (caller holds the lock):
+        a stored one found by :meth:`_recording_in`'s rule, or a refusal of its uid."""
+        events = list(self._recording_events.values())
+        stored = [{"trial_uid": e.trial_uid, "device_id": e.device_id, "trial_id": e.trial_id,
+                   "n_samples": e.n_samples} for e in events if e.event == "stored"]  # fmt: skip
+        found = self._recording_in(trial_id, stored, uid, device_id, device_trial_id)
+        if found is not None:
+            return found
+        refusal = self._recording_events.get(uid) if uid is not None else None
+        if refusal is not None and refusal.event == "refused":
+            return busmod.RecordingResult(trial_id, False, refusal.reason, recording_id="")
+        return None
+
+    def find_recording(self, trial_id: str, *, session_id: str, device_id: str,
+                       device_trial_id: int | None,
+                       device_started_ns: int | None = None) -> busmod.RecordingResult | None:
+        """The learner's recording of a finished trial if it holds one now (one question, no
+        waiting): e.g. a demonstration it caught up from the device's record after a restart.
+        ``device_started_ns`` (the start of the gateway's record) names it exactly."""
+        if device_trial_id is None:
+            return None
+        with self._lock:
+            trial = self._trials.get(trial_id)
+            uid = self._uid(trial) if trial else None
+        if uid is None and device_started_ns is not None:
+            uid = wm.learner_uid(device_id, device_trial_id, device_started_ns)
+        return self._recording_in(trial_id, self._learner("trials", {"session_id": session_id}).get("trials", []),
+                                  uid, device_id, device_trial_id)
+
+    def _recording_in(self, trial_id: str, summaries: list, uid: str | None, device_id: str,
+                      device_trial_id: int) -> busmod.RecordingResult | None:
+        """The recording of ``trial_id`` among the learner's ``summaries``: the one named ``uid``
+        if we know its name, else the newest of that device and trial number (a gateway's
+        numbers restart with it, so the name wins when there is one)."""
+        if uid is not None:
+            matches = [s for s in summaries if s.get("trial_uid") == uid]
+        else:
+            matches = [s for s in summaries
+                       if s.get("device_id") == device_id and s.get("trial_id") == device_trial_id]
+        if not matches:
+            return None
+        best = max(matches, key=lambda s: int(str(s["trial_uid"]).rsplit("-", 1)[-1]))
+        recording_id = str(best["trial_uid"])
+        with self._lock:
+            self._trial_of_uid[recording_id] = trial_id
+        return busmod.RecordingResult(trial_id, True, "", int(best.get("n_samples", 0)),
+                                      recording_id=recording_id)
+
+    def train(self, request: busmod.TrainRequest) -> str:
+        given = list(request.recording_ids) + [""] * len(request.trial_ids)
+        with self._lock:
+            by_trial = {t: u for u, t in self._trial_of_uid.items()}
+        uids = [u or by_trial.get(t, "") for u, t in zip(given, request.trial_ids)]
+        missing = [t for t, u in zip(request.trial_ids, uids) if not u]
+        if missing:
+            raise busmod.Refused(f"trial(s) {missing} have no recording known to the learner")
+        job = self._learner("train", {"task": request.task, "trial_uids": uids,
+                                      "device_id": request.device_id, "session_id": request.session_id,
+                                      "therapist_id": request.therapist_id, "promote": False},
+                            unknown=busmod.Refused)
+        with self._lock:
+            self._watched_jobs.add(str(job["job_id"]))
+        return str(job["job_id"])
+
+    def job_status(self, job_id: str) -> busmod.JobStatus:
+        return wm.job_status(self._learner("job", {"job_id": job_id}))
+
+    def on_job_ended(self, callback: busmod.JobEndedCallback) -> None:
+        """Called (from the bus's thread) when a job started through this bus ends."""
+        with self._lock:
+            self._job_callbacks.append(callback)
+
+    def _watch_jobs(self) -> None:
+        while not self._stop.wait(self.job_poll_s):
+            with self._lock:
+                jobs, callbacks = list(self._watched_jobs), list(self._job_callbacks)
+            for job_id in jobs:
+                try:
+                    status = self.job_status(job_id)
+                except busmod.UnknownModel as exc:
+                    status = busmod.JobStatus(job_id, "failed", 1.0, error=f"learner lost the job: {exc.reason}")
+                except busmod.BusError:
+                    continue  # the learner is not answering now: keep watching
+                if status.state in ("succeeded", "failed"):
+                    with self._lock:
+                        self._watched_jobs.discard(job_id)
+                    for callback in callbacks:
+                        try:
+                            callback(status)
+                        except Exception:  # noqa: BLE001
+                            log.exception("job-ended callback failed")
+
+    def _versions(self, task: str) -> list[busmod.ModelVersion]:
+        answer = self._learner("versions", {"task": task})
+        with self._lock:
+            known = dict(self._trial_of_uid)
+        versions = [wm.model_version(v, answer.get("current"), known) for v in answer.get("versions", [])]
+        return sorted(versions, key=lambda v: v.metadata.get("version", 0), reverse=True)
+
+    def list_model_versions(self, task: str) -> list[busmod.ModelVersion]:
+        return self._versions(task)
+
+    def get_model_version(self, task: str, version_id: str) -> busmod.ModelVersion:
+        for version in self._versions(task):
+            if version.version_id == version_id:
+                return version
+        raise busmod.UnknownModel(f"no model version {version_id!r} for task {task!r}")
+
+    def model_profile(self, task: str, version_id: str) -> dict:
+        return self._learner("model_profile", {"task": task, "version_id": version_id})
+
+    def promote(self, task: str, version_id: str) -> busmod.ModelVersion:
+        entry = self._learner("promote", {"task": task, "version_id": version_id})
+        return wm.model_version(entry, entry["version_id"], dict(self._trial_of_uid))
+
+    def rollback(self, task: str) -> busmod.ModelVersion:
+        entry = self._learner("rollback", {"task": task}, unknown=busmod.Refused)
+        return wm.model_version(entry, entry["version_id"], dict(self._trial_of_uid))
+
+    def trial_samples(self, trial_id: str, *, session_id: str, device_id: str,
+                      device_trial_id: int | None, recording_id: str | None,
+                      rate_hz: float) -> busmod.TrialSamples:
+        uid = recording_id or None
+        if uid is None:
+            with self._lock:
+                trial = self._trials.get(trial_id)
+                uid = self._uid(trial) if trial else None
+        if uid is None:
+            matches = [s["trial_uid"] for s in self._learner("trials", {"session_id": session_id})["trials"]
+                       if s.get("device_id") == device_id and s.get("trial_id") == device_trial_id]
+            uid = max(matches, key=lambda u: int(u.rsplit("-", 1)[-1])) if matches else None
+        if uid is None:
+            raise busmod.UnknownModel(f"the learner holds no recording of trial {trial_id}")
+        # A trial that just ended may still be being stored (or repaired from the gateway's record,
+        # up to the learner's repair timeout): retry within the bus timeout rather than answer 404.
+        deadline = time.monotonic() + self.timeout_s + 5.0
+        while True:
+            try:
+                data = self._learner("trial_samples", {"trial_uid": uid, "rate_hz": float(rate_hz)})
+                break
+            except busmod.RecordingPending:
+                now = time.monotonic()
+                if now >= deadline:
+                    raise
+                with self._lock:  # stored (or refused) is announced: ask again then, or after a while
+                    if uid not in self._recording_events:
+                        self._recording_arrived.wait(min(self.recording_retry_s, deadline - now))
+        return busmod.TrialSamples(
+            trial_id=trial_id, rate_hz=float(data["rate_hz"]), time_s=data["trial_time_s"],
+            position_m=data["position_m"], velocity_m_s=data["velocity_m_s"], force_n=data["force_n"],
+            assist_force_n=data["assist_force_n"], recording_id=uid,
+            source=str(data.get("source", "")))
