@@ -31,6 +31,9 @@ from tests.netns.test_fault_matrix import assert_safe, rows_of, start_direct_tri
 from wire.flags import StateFlags
 from wire.state_batch import COLUMNS
 
+# Phase 2 only (one test at a time): a step moves the clock of every process on the machine.
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
+
 STEP_S = 3.0
 #: Forward-and-back pairs per trial: only a state in flight across a backward step pulls the
 #: assist's reference down, so one pair need not provoke it; each pair is another chance.
