@@ -126,7 +126,7 @@ def job_status(job: dict[str, Any]) -> busmod.JobStatus:
 
 
 def learner_uid(device_id: str, device_trial_id: int, started_ns: int) -> str:
-    """The learner's recording id of a trial (``learner.service.trial_uid``, restated here so the
+    """The learner's recording id of a trial (``learner.recorder.trial_uid``, restated here so the
     clinic depends on the wire, not on the learner's code)."""
     return f"{_UID_BAD.sub('_', device_id)}-{device_trial_id}-{started_ns // 1_000_000}"
 

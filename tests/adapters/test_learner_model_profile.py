@@ -26,7 +26,7 @@ def learner(tmp_path):
 
 
 def _profile(service: LearnerService, **params) -> dict:
-    return service._op_model_profile(ControlRequest(1, 0, "model_profile", params), "k")
+    return service.ops.model_profile(ControlRequest(1, 0, "model_profile", params), "k")
 
 
 def test_the_profile_of_the_current_or_a_named_version(learner):

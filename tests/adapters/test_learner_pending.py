@@ -24,7 +24,7 @@ def learner(tmp_path):
 
 
 def _ask(service: LearnerService, uid: str):
-    return service._op_trial_samples(ControlRequest(1, 0, "trial_samples", {"trial_uid": uid}), "k")
+    return service.ops.trial_samples(ControlRequest(1, 0, "trial_samples", {"trial_uid": uid}), "k")
 
 
 def _recording(uid: str, n: int = 50) -> TrialRecording:
@@ -38,15 +38,15 @@ def _recording(uid: str, n: int = 50) -> TrialRecording:
 def test_a_trial_still_recording_or_being_stored_is_pending_then_served(learner):
     uid = "hd2-1-3-100"
     rec = _recording(uid)
-    learner._recordings["hd2-1"] = rec
+    learner.recorder._recordings["hd2-1"] = rec
     with pytest.raises(TimeoutError, match="still being stored"):
         _ask(learner, uid)
-    del learner._recordings["hd2-1"]
-    learner._finishing.add(uid)
+    del learner.recorder._recordings["hd2-1"]
+    learner.recorder._finishing.add(uid)
     with pytest.raises(TimeoutError, match="still being stored"):
         _ask(learner, uid)
     learner.store.save(rec.finish({}))
-    learner._finishing.discard(uid)
+    learner.recorder._finishing.discard(uid)
     out = _ask(learner, uid)
     assert out["trial_uid"] == uid and len(out["trial_time_s"]) > 0
 
@@ -54,6 +54,6 @@ def test_a_trial_still_recording_or_being_stored_is_pending_then_served(learner)
 def test_an_unknown_trial_is_unknown_and_a_refused_one_says_why(learner):
     with pytest.raises(LookupError, match="no recorded trial"):
         _ask(learner, "nope-1-1")
-    learner.refusals["hd2-1-4-5"] = "3 sample(s) missing and the device record is unavailable"
+    learner.recorder.refusals["hd2-1-4-5"] = "3 sample(s) missing and the device record is unavailable"
     with pytest.raises(LookupError, match="was not kept: 3 sample"):
         _ask(learner, "hd2-1-4-5")

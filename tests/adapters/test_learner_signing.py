@@ -44,9 +44,9 @@ def _learner(session, tmp_path, signing_key):
 
 
 def _sent(service, version):
-    ann = service._announcement(version)
+    ann = service.announcer.announcement(version)
     query = _Query(KEYS.model_version(version.task, version.version_id))
-    service._on_version_query(query)
+    service.announcer.on_version_query(query)
     (reply,) = query.replies
     return ann, decode(reply, ModelBlob)
 

@@ -63,13 +63,13 @@ def ended() -> SessionEvent:
 def test_the_learner_tells_a_stored_recording_once_it_is_on_disk(session, events, tmp_path):
     learner = LearnerService(session, Keys("rehab"), tmp_path, specs={})
     try:
-        learner._finishing.add(UID)
-        learner._finish(recording(), ended())
+        learner.recorder._finishing.add(UID)
+        learner.recorder.finish(recording(), ended())
         event = first(events)
         assert (event.event, event.trial_uid, event.device_id, event.trial_id, event.session_id,
                 event.n_samples, event.source) == ("stored", UID, DEVICE, 3, "s-1", 50, "stream")  # fmt: skip
         assert learner.store.header(UID)["n_samples"] == 50  # on disk before it was told
-        assert not learner._pending(UID)  # and no longer "being stored"
+        assert not learner.recorder.pending(UID)  # and no longer "being stored"
     finally:
         learner.close()
 
@@ -77,10 +77,10 @@ def test_the_learner_tells_a_stored_recording_once_it_is_on_disk(session, events
 def test_the_learner_tells_a_refusal_with_its_reason(session, events, tmp_path):
     learner = LearnerService(session, Keys("rehab"), tmp_path, specs={}, repair_timeout_s=0.1)
     try:
-        learner._finish(recording(gap=True), ended())  # a gap, and no gateway to repair it from
+        learner.recorder.finish(recording(gap=True), ended())  # a gap, and no gateway to repair it from
         event = first(events)
         assert event.event == "refused" and event.trial_uid == UID
-        assert "missing" in event.reason and event.reason == learner.refusals[UID]
+        assert "missing" in event.reason and event.reason == learner.recorder.refusals[UID]
     finally:
         learner.close()
 

@@ -59,15 +59,15 @@ def test_a_full_disk_refuses_the_recording_and_the_version_with_a_reason_and_kee
     learner = LearnerService(session, Keys("rehab", "hd2-1"), small_disk, specs={})
     try:
         first = _recording("hd2-1-1-100", 2000)
-        learner._finish(first, SimpleNamespace(metrics={"completed": True}))
+        learner.recorder.finish(first, SimpleNamespace(metrics={"completed": True}))
         assert learner.store.list() == ["hd2-1-1-100"]
         registry = ModelRegistry(small_disk / "models")
         v1 = registry.add(door_package(0))
 
         _fill(small_disk)
         second = _recording("hd2-1-2-200", 4000)
-        learner._finish(second, SimpleNamespace(metrics={}))
-        reason = learner.refusals["hd2-1-2-200"]
+        learner.recorder.finish(second, SimpleNamespace(metrics={}))
+        reason = learner.recorder.refusals["hd2-1-2-200"]
         assert "could not be stored" in reason and "No space left" in reason, reason
         with pytest.raises(OSError) as caught:
             registry.add(door_package(1))
@@ -81,7 +81,7 @@ def test_a_full_disk_refuses_the_recording_and_the_version_with_a_reason_and_kee
         assert [v.version_id for v in registry.list("door")] == [v1.version_id]
         # and once there is room again, the learner stores the next trial
         (small_disk / "filler").unlink()
-        learner._finish(_recording("hd2-1-3-300", 1000), SimpleNamespace(metrics={}))
+        learner.recorder.finish(_recording("hd2-1-3-300", 1000), SimpleNamespace(metrics={}))
         assert "hd2-1-3-300" in learner.store.list()
     finally:
         learner.close()
