@@ -40,6 +40,7 @@ import os
 import selectors
 import socket
 import struct
+import subprocess
 import sys
 import tempfile
 import threading
@@ -49,7 +50,8 @@ from pathlib import Path
 import numpy as np
 
 from rehab.lifecycle import settle_heap
-from rehab.processes import ProcessGroup, ServiceDied, cpu_seconds, free_port, port_open, wait_until
+from rehab.processes import (DEVICE_PATH_NICE, ProcessGroup, ServiceDied, cpu_seconds, free_port, port_open,
+                             wait_until)
 
 RATE_HZ = 1000.0
 _FRAME = struct.Struct("<HQ")  # length, seq — then padding up to the message size
@@ -68,6 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "gateway's own listener, --assist-listen/--gateway-connect; tls only); "
                              "default router")
     parser.add_argument("--warmup-s", type=float, default=2.0, help="warm-up before each window (default 2)")
+    parser.add_argument("--nice", type=int, default=DEVICE_PATH_NICE, metavar="N",
+                        help="niceness of every process measured (router, gateways, assists; relay, "
+                             f"devices, echoes of the floor), as the clinic's units run the device path "
+                             f"(default {DEVICE_PATH_NICE}; needs root or CAP_SYS_NICE; 0: ordinary)")
     parser.add_argument("--keep-logs", action="store_true", help="keep the run directory and print its path")
     # Internal: the roles the orchestrator starts as processes.
     hidden = argparse.SUPPRESS
@@ -492,12 +498,12 @@ def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float, bus
     assist_link = {d: ["--gateway-connect", link_ep[d]] if d in link_ep else [] for d in devices}
     gateway_link = {d: ["--link-endpoint", link_ep[d]] if d in link_ep else [] for d in devices}
     try:
-        router = group.start("router", "router", "--listen", ep, *router_args)
+        router = group.start("router", "router", "--listen", ep, *router_args, nice=args.nice)
         wait_until(lambda: port_open(port), 30, "the router", check=group.check)
         with settings.open_session() as session:
             served = _model_server(session, signing_key)
             assists = [group.start(f"assist-{i}", "assist", "--device-id", f"bench-{i}", "--connect", ep,
-                                   "--log-level", "WARNING", *assist_link[f"bench-{i}"])
+                                   "--log-level", "WARNING", *assist_link[f"bench-{i}"], nice=args.nice)
                        for i in range(1, n + 1)]  # fmt: skip
             with watcher.open_session() as watching:
                 for d in devices:
@@ -507,7 +513,7 @@ def _zenoh_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float, bus
             outs = [here / f"bench-{i}.json" for i in range(1, n + 1)]
             gateways = [group.start(f"gateway-{i}", "bench", "loop", "--role", "gateway", "--device-id",
                                     f"bench-{i}", "--connect", ep, "--out", str(o), *common,
-                                    *gateway_link[f"bench-{i}"], env=gateway_env[f"bench-{i}"])
+                                    *gateway_link[f"bench-{i}"], env=gateway_env[f"bench-{i}"], nice=args.nice)
                         for i, o in enumerate(outs, 1)]  # fmt: skip
             m = _measure(group, {"router": [router], "assist": assists}, outs, args.seconds + 60, "gateway")
             assert len(gateways) == n and served  # kept alive (declarations) until here
@@ -522,14 +528,15 @@ def _socket_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float) ->
     common = ["--seconds", str(args.seconds), "--warmup-s", str(args.warmup_s), "--connect", port,
               "--stream-rate-hz", f"{rate:g}"]  # fmt: skip
     try:
-        relay = group.start("relay", "bench", "loop", "--role", "relay", *common)
+        relay = group.start("relay", "bench", "loop", "--role", "relay", *common, nice=args.nice)
         wait_until(lambda: port_open(int(port)), 30, "the relay", check=group.check)
-        echoes = [group.start(f"echo-{i}", "bench", "loop", "--role", "echo", "--device-id", str(i), *common)
+        echoes = [group.start(f"echo-{i}", "bench", "loop", "--role", "echo", "--device-id", str(i), *common,
+                              nice=args.nice)
                   for i in range(1, n + 1)]  # fmt: skip
         outs = [run_dir / f"socket-{rate:g}-{n}" / f"device-{i}.json" for i in range(1, n + 1)]
         for i, o in enumerate(outs, 1):
             group.start(f"device-{i}", "bench", "loop", "--role", "device", "--device-id", str(i),
-                        "--out", str(o), *common)  # fmt: skip
+                        "--out", str(o), *common, nice=args.nice)  # fmt: skip
         m = _measure(group, {"relay": [relay], "echo": echoes}, outs, args.seconds + 60, "device")
         return _summary(m, "device", {"echo": "per_pair", "relay": "shared"}, rate)
     finally:
@@ -545,6 +552,18 @@ def _ratios(z: dict, s: dict) -> dict:
             "p99_9": ratio(z["p99_9_us"], s["p99_9_us"]), "within_1ms": ratio(z["within_1ms"], s["within_1ms"]),
             "within_1_period": ratio(z["within_1_period"], s["within_1_period"]),
             "cores_per_pair": ratio(sum(z["cores_per_pair"]), sum(s["cores_per_pair"]))}
+
+
+def _nice_granted(nice: int) -> int:
+    """The niceness a process started at ``nice`` gets here (nice(1) runs it at the ordinary one
+    where the raise is not permitted): what the measured processes ran at."""
+    if not nice:
+        return 0
+    out = subprocess.run(["nice", "-n", str(nice), "nice"], capture_output=True, text=True, timeout=10)
+    try:
+        return int(out.stdout.strip())
+    except ValueError:
+        return os.nice(0)
 
 
 def _orchestrate(args: argparse.Namespace) -> int:
@@ -569,7 +588,9 @@ def _orchestrate(args: argparse.Namespace) -> int:
     run_dir = Path(tempfile.mkdtemp(prefix="rehab-bench-loop-"))
     report = {"benchmark": "state->command round trip, 1 kHz device loop, measured at the gateway",
               "seconds": args.seconds, "warmup_s": args.warmup_s, "rate_hz": RATE_HZ,
-              "host": {"cpus": os.cpu_count(), "loadavg_start": list(os.getloadavg())}, "runs": []}  # fmt: skip
+              "host": {"cpus": os.cpu_count(), "loadavg_start": list(os.getloadavg()),
+                       "nice": {"asked": args.nice, "granted": _nice_granted(args.nice)}},
+              "runs": []}  # fmt: skip
     try:
         for rate in rates:
             for n in pairs:

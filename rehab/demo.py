@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -22,7 +23,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from rehab.clinic_client import ApiError, ClinicClient
-from rehab.processes import ProcessGroup, ServiceDied, free_port, wait_until
+from rehab.processes import DEVICE_PATH_NICE, ProcessGroup, ServiceDied, free_port, wait_until
 from rehab.report import figure_force_position, figure_model, figure_reproduction, task_claims, trial_entry, write_report
 from wire.tasks import DEFAULT_CONTROLLER, FIXED_GAIN_CONTROLLER, TASKS
 
@@ -66,6 +67,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="each gateway listens for its own assist on a direct mTLS link "
                              "(--assist-listen / --gateway-connect; secure runs only), the router "
                              "keeping the rest; by default state and commands go through the router")
+    parser.add_argument("--device-nice", type=int, default=DEVICE_PATH_NICE, metavar="N",
+                        help="niceness of the device path (router, gateways, assists), as the clinic's "
+                             f"systemd units run them (default {DEVICE_PATH_NICE}; needs root or "
+                             "CAP_SYS_NICE, else they run at the ordinary priority and report.json "
+                             "says so; 0: ordinary)")
 
 
 class Progress:
@@ -224,25 +230,28 @@ def _admin_token(db: Path, log_dir: Path) -> str:
 
 
 def start_topology(group: ProcessGroup, run_dir: Path, plans: list[TaskPlan], min_demos: int,
-                   device_links: bool = False) -> tuple[str, str]:  # fmt: skip
+                   device_links: bool = False, device_nice: int = 0) -> tuple[str, str]:  # fmt: skip
     """Router, one gateway + assist per task, learner, API; returns (api url, admin token).
 
     With the group's credentials every link is mTLS and the router enforces the access control;
     without them (``--insecure``) it is plain TCP. ``device_links`` (secure runs only): each
     gateway listens for its assist on a direct link, which takes the router off the 1 kHz
-    device's state/command loop (``rehab bench loop --link router,p2p`` measures both)."""
+    device's state/command loop (``rehab bench loop --link router,p2p`` measures both).
+    ``device_nice``: the router, gateways and assists start at that niceness (the clinic's units'
+    ``Nice=``); the learner and the REST service at the ordinary one."""
     creds = group.credentials
     endpoint = creds.endpoint(free_port()) if creds is not None else f"tcp/127.0.0.1:{free_port()}"
     api_port = free_port()
     db = run_dir / "clinic.sqlite3"
-    group.start("router", "router", "--listen", endpoint, *(creds.router_args() if creds else ()))
+    group.start("router", "router", "--listen", endpoint, *(creds.router_args() if creds else ()),
+                nice=device_nice)
     for plan in plans:
         device = f"hd2-{plan.task}"
         link = creds.endpoint(free_port()) if creds is not None and device_links else None
         group.start(f"gateway-{plan.task}", "gateway", "--device", "sim", "--device-id", device, "--task", plan.task,
-                    "--connect", endpoint, *(("--assist-listen", link) if link else ()))
+                    "--connect", endpoint, *(("--assist-listen", link) if link else ()), nice=device_nice)
         group.start(f"assist-{plan.task}", "assist", "--device-id", device, "--connect", endpoint,
-                    *(("--gateway-connect", link) if link else ()))
+                    *(("--gateway-connect", link) if link else ()), nice=device_nice)
     group.start("learner", "learner", "--data", str(run_dir / "learner"), "--connect", endpoint)
     token = _admin_token(db, group.log_dir)
     group.start("api", "api", "--host", "127.0.0.1", "--port", str(api_port), "--db", str(db),
@@ -292,10 +301,16 @@ def run(args: argparse.Namespace) -> int:
     # Off by default: with the links, cake patient-2's adaptive trial failed to complete in 2 of
     # 2 quick demos at load ~10 (through the router: completed in 2 of 2); not yet understood.
     links = credentials is not None and args.device_links  # the direct links need TLS
+    host = {"cpus": os.cpu_count(), "loadavg_start": list(os.getloadavg()),
+            "device_path_nice": {"asked": args.device_nice, "granted": {}}}
     t0 = time.monotonic()
     try:
         progress.say(plans[0].task, "starting router, gateways, assist services, learner and REST service")
-        url, token = start_topology(group, run_dir, plans, min(p.demonstrations for p in plans), links)
+        url, token = start_topology(group, run_dir, plans, min(p.demonstrations for p in plans), links,
+                                    args.device_nice)
+        host["device_path_nice"]["granted"] = {
+            name: proc.nice() for name, proc in group.services.items()
+            if name == "router" or name.startswith(("gateway-", "assist-"))}
         bus = "plain TCP (--insecure)" if credentials is None else f"mTLS + access control, CA in {credentials.directory}"
         if credentials is not None:
             bus += "; each device's state and commands " + ("on its direct link" if links else "through the router")
@@ -337,7 +352,8 @@ def run(args: argparse.Namespace) -> int:
            "access_control": credentials is not None,
            "ca": str(credentials.directory) if credentials is not None else None,
            "device_links": links}
-    report = build_report(experiments, run_dir, variant, started_at, time.monotonic() - t0, failures, bus)
+    host["loadavg_end"] = list(os.getloadavg())
+    report = build_report(experiments, run_dir, variant, started_at, time.monotonic() - t0, failures, bus, host)
     print_summary(report)
     print(f"\nrun folder: {run_dir} (report.json, summary.md, figures, logs/); services stopped: {codes}")
     if failures:
@@ -347,7 +363,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def build_report(experiments: list[Experiment], run_dir: Path, variant: str, started_at, elapsed_s: float,
-                 failures: list[str], bus: dict | None = None) -> dict:
+                 failures: list[str], bus: dict | None = None, host: dict | None = None) -> dict:
     tasks = {}
     for exp in experiments:
         entries = [e for e, _ in exp.trials]
@@ -373,7 +389,7 @@ def build_report(experiments: list[Experiment], run_dir: Path, variant: str, sta
             "figures": figures, "notes": exp.notes,
         }
     report = {"variant": variant, "started_at": started_at.isoformat(), "elapsed_s": elapsed_s,
-              "failures": failures, "bus": bus or {}, "tasks": tasks}
+              "failures": failures, "bus": bus or {}, "host": host or {}, "tasks": tasks}
     write_report(report, run_dir)
     return report
 

@@ -10,6 +10,7 @@ SIGKILL only to what does not exit in time.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -20,8 +21,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Callable, TypeVar
 
-__all__ = ["free_port", "port_open", "cpu_seconds", "ServiceProcess", "ProcessGroup", "ServiceDied",
-           "wait_until"]
+__all__ = ["free_port", "port_open", "cpu_seconds", "nice_of", "ServiceProcess", "ProcessGroup",
+           "ServiceDied", "wait_until", "DEVICE_PATH_NICE"]
+
+#: The niceness of the 1 kHz device path (router, gateway, assist): what the clinic's systemd
+#: units give them (``Nice=-10`` in deploy/), so the demo and the benchmarks run the priorities a
+#: clinic runs. Only root (or CAP_SYS_NICE) may raise a priority; elsewhere the service runs at
+#: the ordinary priority and :meth:`ServiceProcess.nice` says so.
+DEVICE_PATH_NICE = -10
 
 T = TypeVar("T")
 
@@ -50,6 +57,13 @@ def cpu_seconds(pid: int) -> float:
     # The command name (field 2) may hold spaces; the fields after its closing ')' are fixed.
     fields = stat[stat.rindex(")") + 2:].split()
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK
+
+
+def nice_of(pid: int) -> int:
+    """The niceness a process (its main thread) runs at now (Linux ``/proc/<pid>/stat``)."""
+    with open(f"/proc/{pid}/stat", "rb") as fh:
+        stat = fh.read().decode(errors="replace")
+    return int(stat[stat.rindex(")") + 2:].split()[16])
 
 
 class ServiceDied(RuntimeError):
@@ -94,6 +108,15 @@ class ServiceProcess:
     def alive(self) -> bool:
         return self.popen.poll() is None
 
+    def nice(self) -> int | None:
+        """The niceness the service runs at (None once it has exited)."""
+        if not self.alive:
+            return None
+        try:
+            return nice_of(self.popen.pid)
+        except (OSError, ValueError, IndexError):
+            return None
+
     def log_tail(self, lines: int = 15) -> str:
         try:
             text = self.log_path.read_text(errors="replace")
@@ -122,17 +145,22 @@ class ProcessGroup:
         self.services: dict[str, ServiceProcess] = {}
 
     def start(self, name: str, *job_args: str, env: dict[str, str] | None = None,
-              launcher: Sequence[str] = ()) -> ServiceProcess:  # fmt: skip
+              launcher: Sequence[str] = (), nice: int = 0) -> ServiceProcess:  # fmt: skip
         """Start ``rehab <job_args>`` as service ``name`` (its output goes to ``<name>.log``).
 
         ``env`` adds variables for this service only. ``launcher`` is a command that runs the
         service in place (it must exec it, so the process is the service), e.g. ``ip netns exec
         NS`` to start it on another "host" (:mod:`rehab.netns`). Starting a name again after
-        its process exited reuses the name (and appends to its log).
+        its process exited reuses the name (and appends to its log). ``nice`` (e.g.
+        :data:`DEVICE_PATH_NICE`) starts it at that niceness through ``nice(1)``, so every thread
+        it ever makes has it from the first instruction (``setpriority`` after the start would
+        miss threads made meanwhile: Linux keeps a niceness per thread); where the raise is not
+        permitted, ``nice(1)`` says so in the service's log and runs it at the ordinary priority.
         """
         if name in self.services and self.services[name].alive:
             raise RuntimeError(f"service {name!r} is already running")
-        argv = [*launcher, sys.executable, "-m", "rehab.cli", *job_args]
+        renice = ("nice", "-n", str(nice)) if nice and shutil.which("nice") else ()
+        argv = [*launcher, *renice, sys.executable, "-m", "rehab.cli", *job_args]
         tls = self.credentials.env_for(job_args) if self.credentials is not None else {}
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "ab")
