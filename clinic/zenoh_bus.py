@@ -18,79 +18,74 @@ summary of the same trial: the two arrive independently, so the end waits briefl
 summary, then asks the assist's queryable (``?trial_id=N``), then gives up and says so in the
 metrics (``assist_summary_missing``). That work runs on a small worker pool, never on a zenoh
 callback thread. Translations live in :mod:`clinic.wire_mapping`.
+
+The bus is four parts by job, each its own object with only what it needs, readable and
+testable alone: :class:`~clinic.zenoh_devices.DeviceDirectory` (liveliness, statuses, faults,
+the device's control), :class:`~clinic.zenoh_trials.TrialCorrelator` (clinic ids against device
+numbers, starts, stops, ends merged with the assist's summary),
+:class:`~clinic.zenoh_learner.LearnerClient` (recordings, jobs, versions, samples) and
+:class:`~clinic.zenoh_telemetry.TelemetryBridge` (state to server-sent events). ``ZenohBus``
+builds them, declares the subscribers that feed them and forwards the ``ClinicBus`` methods.
 """
 
 from __future__ import annotations
 
 import threading
-from collections import OrderedDict
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import AsyncIterator
+from typing import Any
 
 import zenoh
 
 from clinic import bus as busmod
+from clinic import state_machine as sm
 from clinic.zenoh_devices import DeviceDirectory
 from clinic.zenoh_learner import LearnerClient
-from clinic.zenoh_state import _Device, _Live, _Trial
 from clinic.zenoh_telemetry import TelemetryBridge
 from clinic.zenoh_trials import TrialCorrelator
 from wire.keys import Keys
-from wire.messages import DecodeCounters, RecordingEvent
+from wire.messages import DecodeCounters
 
 __all__ = ["ZenohBus"]
 
 
-class ZenohBus(DeviceDirectory, TrialCorrelator, LearnerClient, TelemetryBridge):
-    """The clinic's bus on a zenoh session (see the module docstring). Its parts by job:
-    :class:`DeviceDirectory` (clinic.zenoh_devices), :class:`TrialCorrelator`
-    (clinic.zenoh_trials), :class:`LearnerClient` (clinic.zenoh_learner),
-    :class:`TelemetryBridge` (clinic.zenoh_telemetry); this class makes what they share."""
+class ZenohBus:
+    """The clinic's bus on a zenoh session (see the module docstring): ``devices``, ``trials``,
+    ``learner`` and ``telemetry_bridge`` are its parts; this class wires them."""
 
     def __init__(self, session, keys_prefix: str = "rehab", *, timeout_s: float = 5.0,
                  summary_wait_s: float = 1.5, recording_timeout_s: float = 12.0,
                  recording_retry_s: float = 1.0, job_poll_s: float = 0.5,
                  owns_session: bool = False) -> None:  # fmt: skip
         self.session, self.keys = session, Keys(keys_prefix)
-        self.timeout_s, self.summary_wait_s = timeout_s, summary_wait_s
-        self.recording_timeout_s, self.job_poll_s = recording_timeout_s, job_poll_s
-        self.recording_retry_s = recording_retry_s
         self._owns_session = owns_session
         self.counters = {name: DecodeCounters() for name in ("status", "fault", "session", "assist", "state",
                                                              "recording")}  # fmt: skip
-        self._lock = threading.RLock()
-        self._summary_arrived = threading.Condition(self._lock)
-        self._recording_arrived = threading.Condition(self._lock)
-        self._recording_events: OrderedDict[str, RecordingEvent] = OrderedDict()  # by trial uid
-        self._devices: dict[str, _Device] = {}
-        self._live = _Live()
-        self._trials: dict[str, _Trial] = {}  # clinic trial id -> what the bus knows of it
-        self._by_number: dict[tuple[str, int], str] = {}  # (device, device no.) -> clinic id
-        self._started: dict[tuple[str, int], tuple[str, int]] = {}  # -> (session_id, stamp_ns)
-        self._summaries: OrderedDict[tuple[str, int, str], dict] = OrderedDict()
-        self._assist_models: dict[str, dict] = {}  # device -> {task: {"model_id", "version"}}
-        self._trial_of_uid: dict[str, str] = {}
-        self._trial_callbacks: list[busmod.TrialEndedCallback] = []
-        self._job_callbacks: list[busmod.JobEndedCallback] = []
-        self._lost_callbacks: list = []  # (device_id) -> None, on a gateway's liveliness loss
-        self._learner_callbacks: list = []  # () -> None, when a learner comes online
-        self._stored_callbacks: list = []  # (RecordingStored) -> None, when the learner says so
-        self._watched_jobs: set[str] = set()
-        self._streams: dict[str, list] = {}  # device -> [(loop, queue)] of open telemetry streams
-        self._workers = ThreadPoolExecutor(max_workers=2, thread_name_prefix="zenoh-bus")
+        self.devices = DeviceDirectory(session, self.keys, timeout_s=timeout_s,
+                                       status_counters=self.counters["status"],
+                                       fault_counters=self.counters["fault"],
+                                       trial_name=lambda device, number: self.trials.clinic_id(device, number))
+        self.trials = TrialCorrelator(session, self.keys, self.devices, timeout_s=timeout_s,
+                                      summary_wait_s=summary_wait_s, session_counters=self.counters["session"],
+                                      assist_counters=self.counters["assist"])  # fmt: skip
+        self.learner = LearnerClient(session, self.keys, self.devices, self.trials, timeout_s=timeout_s,
+                                     recording_timeout_s=recording_timeout_s,
+                                     recording_retry_s=recording_retry_s, job_poll_s=job_poll_s,
+                                     recording_counters=self.counters["recording"])  # fmt: skip
+        self.telemetry_bridge = TelemetryBridge(session, self.keys, self.devices.device_status,
+                                                self.counters["state"])
+        self.devices.on_gateway_gone(self.telemetry_bridge.end_streams)
         self._stop = threading.Event()
         p = self.keys.prefix
         self._declared = [
-            session.liveliness().declare_subscriber(f"{p}/alive/**", self._on_alive, history=True),
-            session.declare_subscriber(self.keys.all_devices("status"), self._on_status),
-            session.declare_subscriber(self.keys.all_devices("fault"), self._on_fault),
-            session.declare_subscriber(self.keys.all_devices("session"), self._on_session),
-            session.declare_subscriber(f"{p}/assist/*/status", self._on_assist_status),
-            session.declare_subscriber(self.keys.all_trial_summaries, self._on_summary),
-            session.declare_subscriber(self.keys.learner_recordings, self._on_recording),
+            session.liveliness().declare_subscriber(f"{p}/alive/**", self.devices.on_alive, history=True),
+            session.declare_subscriber(self.keys.all_devices("status"), self.devices.on_status),
+            session.declare_subscriber(self.keys.all_devices("fault"), self.devices.on_fault),
+            session.declare_subscriber(self.keys.all_devices("session"), self.trials.on_session),
+            session.declare_subscriber(f"{p}/assist/*/status", self.trials.on_assist_status),
+            session.declare_subscriber(self.keys.all_trial_summaries, self.trials.on_summary),
+            session.declare_subscriber(self.keys.learner_recordings, self.learner.on_recording),
         ]
-        self._prime_liveliness(f"{p}/alive/**", 1.0)
-        self._job_thread = threading.Thread(target=self._watch_jobs, name="zenoh-bus-jobs", daemon=True)
-        self._job_thread.start()
+        self.devices.prime_liveliness(f"{p}/alive/**", 1.0)
 
     @classmethod
     def from_args(cls, args, *, timeout_s: float = 5.0) -> "ZenohBus":
@@ -109,17 +104,96 @@ class ZenohBus(DeviceDirectory, TrialCorrelator, LearnerClient, TelemetryBridge)
                 entity.undeclare()
             except zenoh.ZError:
                 pass
-        self._workers.shutdown(wait=False, cancel_futures=True)
-        for device in list(self._streams):
-            self._end_streams(device)
+        self.learner.close()
+        self.trials.close()
+        self.telemetry_bridge.close()
         if self._owns_session:
             self.session.close()
 
-    @staticmethod
-    def _chunk_after(key: str, marker: str) -> str:
-        parts = str(key).split("/")
-        return parts[parts.index(marker) + 1] if marker in parts[:-1] else ""
+    # -- devices (clinic.zenoh_devices) --------------------------------------------------------
+    def list_devices(self) -> list[busmod.DeviceInfo]:
+        return self.devices.list_devices()
 
-    def _callbacks(self, which: list) -> list:
-        with self._lock:
-            return list(which)
+    def device_status(self, device_id: str) -> busmod.DeviceInfo:
+        return self.devices.device_status(device_id)
+
+    def device_history(self, device_id: str) -> sm.DeviceHistory | None:
+        return self.devices.device_history(device_id)
+
+    def protective_stop(self, device_id: str) -> busmod.DeviceInfo:
+        return self.devices.protective_stop(device_id)
+
+    def rearm(self, device_id: str) -> busmod.DeviceInfo:
+        return self.devices.rearm(device_id)
+
+    def on_device_lost(self, callback) -> None:
+        self.devices.on_device_lost(callback)
+
+    def on_learner_online(self, callback) -> None:
+        self.devices.on_learner_online(callback)
+
+    # -- trials (clinic.zenoh_trials) ----------------------------------------------------------
+    def start_trial(self, device_id: str, request: busmod.TrialRequest) -> busmod.TrialRef:
+        return self.trials.start_trial(device_id, request)
+
+    def stop_trial(self, device_id: str, trial_id: str, device_trial_id: int | None = None,
+                   device_started_ns: int | None = None) -> None:
+        self.trials.stop_trial(device_id, trial_id, device_trial_id, device_started_ns)
+
+    def on_trial_ended(self, callback: busmod.TrialEndedCallback) -> None:
+        self.trials.on_trial_ended(callback)
+
+    def forget_trial(self, trial_id: str) -> None:
+        self.trials.forget_trial(trial_id)
+
+    # -- the learner (clinic.zenoh_learner) ----------------------------------------------------
+    def start_recording(self, device_id: str, session_id: str, trial_id: str) -> None:
+        self.learner.start_recording(device_id, session_id, trial_id)
+
+    def stop_recording(self, trial_id: str) -> busmod.RecordingResult:
+        return self.learner.stop_recording(trial_id)
+
+    def find_recording(self, trial_id: str, *, session_id: str, device_id: str,
+                       device_trial_id: int | None,
+                       device_started_ns: int | None = None) -> busmod.RecordingResult | None:
+        return self.learner.find_recording(trial_id, session_id=session_id, device_id=device_id,
+                                           device_trial_id=device_trial_id,
+                                           device_started_ns=device_started_ns)  # fmt: skip
+
+    def on_recording_stored(self, callback) -> None:
+        self.learner.on_recording_stored(callback)
+
+    def train(self, request: busmod.TrainRequest) -> str:
+        return self.learner.train(request)
+
+    def job_status(self, job_id: str) -> busmod.JobStatus:
+        return self.learner.job_status(job_id)
+
+    def on_job_ended(self, callback: busmod.JobEndedCallback) -> None:
+        self.learner.on_job_ended(callback)
+
+    def trial_samples(self, trial_id: str, *, session_id: str, device_id: str,
+                      device_trial_id: int | None, recording_id: str | None,
+                      rate_hz: float) -> busmod.TrialSamples:
+        return self.learner.trial_samples(trial_id, session_id=session_id, device_id=device_id,
+                                          device_trial_id=device_trial_id, recording_id=recording_id,
+                                          rate_hz=rate_hz)  # fmt: skip
+
+    def list_model_versions(self, task: str) -> list[busmod.ModelVersion]:
+        return self.learner.list_model_versions(task)
+
+    def get_model_version(self, task: str, version_id: str) -> busmod.ModelVersion:
+        return self.learner.get_model_version(task, version_id)
+
+    def model_profile(self, task: str, version_id: str) -> dict:
+        return self.learner.model_profile(task, version_id)
+
+    def promote(self, task: str, version_id: str) -> busmod.ModelVersion:
+        return self.learner.promote(task, version_id)
+
+    def rollback(self, task: str) -> busmod.ModelVersion:
+        return self.learner.rollback(task)
+
+    # -- telemetry (clinic.zenoh_telemetry) ----------------------------------------------------
+    def telemetry(self, device_id: str, max_rate_hz: float) -> AsyncIterator[dict[str, Any]]:
+        return self.telemetry_bridge.telemetry(device_id, max_rate_hz)

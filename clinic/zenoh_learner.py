@@ -4,26 +4,58 @@ RecordingEvents, and the fallback question), training jobs, model versions, a tr
 from __future__ import annotations
 
 import logging
+import threading
 import time
+from collections import OrderedDict
 
 from clinic import bus as busmod
 from clinic import wire_mapping as wm
-from clinic.zenoh_state import _Trial
-from wire.messages import RecordingEvent
+from clinic.zenoh_devices import DeviceDirectory
+from clinic.zenoh_trials import TrialCorrelator
+from wire.keys import Keys
+from wire.messages import DecodeCounters, RecordingEvent
 from wire.rpc import PeerUnavailable, RemoteError, call
 
 log = logging.getLogger("clinic.zenoh_bus")
 
+__all__ = ["LearnerClient"]
+
 
 class LearnerClient:
-    """The learner: recordings (its RecordingEvents, the fallback question), training
-    jobs, model versions and a trial's samples.
+    """The learner: recordings (its RecordingEvents, the fallback question), training jobs
+    (watched on a thread of their own until they end), model versions and a trial's samples.
 
-    A part of :class:`clinic.zenoh_bus.ZenohBus` (it holds the session, the lock and the
-    records its ``__init__`` makes); not used on its own."""
+    Fed by the bus's subscriber on ``{p}/learner/recordings`` (:meth:`on_recording`); asks the
+    learner's control queryable; knows which learner is online from ``devices`` and a trial's
+    device number and start from ``trials``.
+    """
 
-    def _on_recording(self, sample) -> None:
-        event = self.counters["recording"].try_decode(sample.payload.to_bytes(), RecordingEvent)
+    def __init__(self, session, keys: Keys, devices: DeviceDirectory, trials: TrialCorrelator, *,
+                 timeout_s: float, recording_timeout_s: float, recording_retry_s: float,
+                 job_poll_s: float, recording_counters: DecodeCounters) -> None:  # fmt: skip
+        self.session, self.keys, self.devices, self.trials = session, keys, devices, trials
+        self.timeout_s, self.recording_timeout_s = timeout_s, recording_timeout_s
+        self.recording_retry_s, self.job_poll_s = recording_retry_s, job_poll_s
+        self.recording_counters = recording_counters
+        self._lock = threading.RLock()
+        self._recording_arrived = threading.Condition(self._lock)
+        self._recording_events: OrderedDict[str, RecordingEvent] = OrderedDict()  # by trial uid
+        self._trial_of_uid: dict[str, str] = {}  # the learner's recording id -> clinic trial id
+        self._stored_callbacks: list = []  # (RecordingStored) -> None, when the learner says so
+        self._job_callbacks: list[busmod.JobEndedCallback] = []
+        self._watched_jobs: set[str] = set()
+        self._stop = threading.Event()
+        self._job_thread = threading.Thread(target=self._watch_jobs, name="zenoh-bus-jobs", daemon=True)
+        self._job_thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+
+    def _online(self) -> bool:
+        return self.devices.learners_online()
+
+    def on_recording(self, sample) -> None:
+        event = self.recording_counters.try_decode(sample.payload.to_bytes(), RecordingEvent)
         if event is None:
             return
         with self._lock:
@@ -37,7 +69,9 @@ class LearnerClient:
         stored = busmod.RecordingStored(event.device_id, event.trial_id, event.session_id,
                                         event.trial_uid, event.n_samples, event.source,
                                         wm.uid_started_ms(event.trial_uid))
-        for callback in self._callbacks(self._stored_callbacks):
+        with self._lock:
+            callbacks = list(self._stored_callbacks)
+        for callback in callbacks:
             try:
                 callback(stored)
             except Exception:  # noqa: BLE001 - one bad callback must not lose it for others
@@ -49,7 +83,7 @@ class LearnerClient:
         with self._lock:
             self._stored_callbacks.append(callback)
 
-    def _learner(self, op: str, params: dict, unknown: type[busmod.BusError] = busmod.UnknownModel) -> dict:
+    def _ask(self, op: str, params: dict, unknown: type[busmod.BusError] = busmod.UnknownModel) -> dict:
         try:
             return call(self.session, self.keys.learner_control, op, params, self.timeout_s)
         except PeerUnavailable:
@@ -59,39 +93,21 @@ class LearnerClient:
                 raise busmod.UnknownModel(exc.error.partition(": ")[2]) from None
             raise wm.bus_error_of(exc.error, unknown) from None
 
-    def _learner_online(self) -> bool:
-        with self._lock:
-            return bool(self._live.learners)
-
     def start_recording(self, device_id: str, session_id: str, trial_id: str) -> None:
-        if not self._learner_online():
-            self._prime_liveliness(self.keys.alive_any("learner"), 0.5)
-            if not self._learner_online():
+        if not self._online():
+            self.devices.prime_liveliness(self.keys.alive_any("learner"), 0.5)
+            if not self._online():
                 raise busmod.Refused("no learner service is online: the demonstration would not be recorded")
-        with self._lock:
-            self._trials[trial_id] = _Trial(device_id, session_id, "demonstration")
-
-    def _uid(self, trial: _Trial) -> str | None:
-        if trial.device_trial_id is None:
-            return None
-        if trial.started_ns is None:
-            started = self._started.get((trial.device_id, trial.device_trial_id))
-            if started is not None and started[0] == trial.session_id:
-                trial.started_ns = started[1]
-        if trial.started_ns is None:
-            return None
-        return wm.learner_uid(trial.device_id, trial.device_trial_id, trial.started_ns)
+        self.trials.expect_demonstration(trial_id, device_id, session_id)
 
     def stop_recording(self, trial_id: str) -> busmod.RecordingResult:
-        with self._lock:
-            trial = self._trials.get(trial_id)
-            uid = self._uid(trial) if trial else None
+        trial, uid = self.trials.known(trial_id)
         if trial is None or trial.device_trial_id is None:
             return busmod.RecordingResult(trial_id, False, "the trial never started on the device")
         deadline = time.monotonic() + self.recording_timeout_s
         ask_at = time.monotonic() + self.recording_retry_s  # the learner's event usually comes first
         while True:
-            if not self._learner_online():
+            if not self._online():
                 return busmod.RecordingResult(trial_id, False, "the learner went offline before it "
                                               "stored the recording (restart it and repeat the trial)")
             with self._lock:
@@ -101,7 +117,7 @@ class LearnerClient:
             now = time.monotonic()
             if now >= ask_at:  # the fallback: an event missed (or published before we listened)
                 ask_at = now + self.recording_retry_s
-                answer = self._learner("trials", {"session_id": trial.session_id})
+                answer = self._ask("trials", {"session_id": trial.session_id})
                 found = self._recording_in(trial_id, answer.get("trials", []), uid, trial.device_id,
                                            trial.device_trial_id)
                 if found is not None:
@@ -139,12 +155,10 @@ class LearnerClient:
         ``device_started_ns`` (the start of the gateway's record) names it exactly."""
         if device_trial_id is None:
             return None
-        with self._lock:
-            trial = self._trials.get(trial_id)
-            uid = self._uid(trial) if trial else None
+        uid = self.trials.known(trial_id)[1]
         if uid is None and device_started_ns is not None:
             uid = wm.learner_uid(device_id, device_trial_id, device_started_ns)
-        return self._recording_in(trial_id, self._learner("trials", {"session_id": session_id}).get("trials", []),
+        return self._recording_in(trial_id, self._ask("trials", {"session_id": session_id}).get("trials", []),
                                   uid, device_id, device_trial_id)
 
     def _recording_in(self, trial_id: str, summaries: list, uid: str | None, device_id: str,
@@ -174,7 +188,7 @@ class LearnerClient:
         missing = [t for t, u in zip(request.trial_ids, uids) if not u]
         if missing:
             raise busmod.Refused(f"trial(s) {missing} have no recording known to the learner")
-        job = self._learner("train", {"task": request.task, "trial_uids": uids,
+        job = self._ask("train", {"task": request.task, "trial_uids": uids,
                                       "device_id": request.device_id, "session_id": request.session_id,
                                       "therapist_id": request.therapist_id, "promote": False},
                             unknown=busmod.Refused)
@@ -183,7 +197,7 @@ class LearnerClient:
         return str(job["job_id"])
 
     def job_status(self, job_id: str) -> busmod.JobStatus:
-        return wm.job_status(self._learner("job", {"job_id": job_id}))
+        return wm.job_status(self._ask("job", {"job_id": job_id}))
 
     def on_job_ended(self, callback: busmod.JobEndedCallback) -> None:
         """Called (from the bus's thread) when a job started through this bus ends."""
@@ -211,7 +225,7 @@ class LearnerClient:
                             log.exception("job-ended callback failed")
 
     def _versions(self, task: str) -> list[busmod.ModelVersion]:
-        answer = self._learner("versions", {"task": task})
+        answer = self._ask("versions", {"task": task})
         with self._lock:
             known = dict(self._trial_of_uid)
         versions = [wm.model_version(v, answer.get("current"), known) for v in answer.get("versions", [])]
@@ -227,14 +241,14 @@ class LearnerClient:
         raise busmod.UnknownModel(f"no model version {version_id!r} for task {task!r}")
 
     def model_profile(self, task: str, version_id: str) -> dict:
-        return self._learner("model_profile", {"task": task, "version_id": version_id})
+        return self._ask("model_profile", {"task": task, "version_id": version_id})
 
     def promote(self, task: str, version_id: str) -> busmod.ModelVersion:
-        entry = self._learner("promote", {"task": task, "version_id": version_id})
+        entry = self._ask("promote", {"task": task, "version_id": version_id})
         return wm.model_version(entry, entry["version_id"], dict(self._trial_of_uid))
 
     def rollback(self, task: str) -> busmod.ModelVersion:
-        entry = self._learner("rollback", {"task": task}, unknown=busmod.Refused)
+        entry = self._ask("rollback", {"task": task}, unknown=busmod.Refused)
         return wm.model_version(entry, entry["version_id"], dict(self._trial_of_uid))
 
     def trial_samples(self, trial_id: str, *, session_id: str, device_id: str,
@@ -242,11 +256,9 @@ class LearnerClient:
                       rate_hz: float) -> busmod.TrialSamples:
         uid = recording_id or None
         if uid is None:
-            with self._lock:
-                trial = self._trials.get(trial_id)
-                uid = self._uid(trial) if trial else None
+            uid = self.trials.known(trial_id)[1]
         if uid is None:
-            matches = [s["trial_uid"] for s in self._learner("trials", {"session_id": session_id})["trials"]
+            matches = [s["trial_uid"] for s in self._ask("trials", {"session_id": session_id})["trials"]
                        if s.get("device_id") == device_id and s.get("trial_id") == device_trial_id]
             uid = max(matches, key=lambda u: int(u.rsplit("-", 1)[-1])) if matches else None
         if uid is None:
@@ -256,7 +268,7 @@ class LearnerClient:
         deadline = time.monotonic() + self.timeout_s + 5.0
         while True:
             try:
-                data = self._learner("trial_samples", {"trial_uid": uid, "rate_hz": float(rate_hz)})
+                data = self._ask("trial_samples", {"trial_uid": uid, "rate_hz": float(rate_hz)})
                 break
             except busmod.RecordingPending:
                 now = time.monotonic()

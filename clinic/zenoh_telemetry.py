@@ -4,23 +4,40 @@ service's server-sent events, decimated, one bounded asyncio queue per open stre
 from __future__ import annotations
 
 import asyncio
+import threading
 from collections.abc import AsyncIterator
-from typing import Any
+from typing import Any, Callable
 
 import zenoh
 
+from clinic import bus as busmod
 from clinic.telemetry import Decimator
+from wire.keys import Keys
+from wire.messages import DecodeCounters
 from wire.state_batch import HapticState, StateBatch
+
+__all__ = ["TelemetryBridge"]
 
 
 class TelemetryBridge:
     """A device's state stream to the REST service's server-sent events: decimated,
     one bounded asyncio queue per open stream, ended when the device goes.
 
-    A part of :class:`clinic.zenoh_bus.ZenohBus` (it holds the session, the lock and the
-    records its ``__init__`` makes); not used on its own."""
+    ``device_status`` says whether the device is online (a stream of an offline one is empty);
+    the bus calls :meth:`end_streams` when its gateway goes."""
 
-    def _end_streams(self, device_id: str) -> None:
+    def __init__(self, session, keys: Keys, device_status: Callable[[str], busmod.DeviceInfo],
+                 state_counters: DecodeCounters) -> None:  # fmt: skip
+        self.session, self.keys, self.device_status = session, keys, device_status
+        self.state_counters = state_counters
+        self._lock = threading.Lock()
+        self._streams: dict[str, list] = {}  # device -> [(loop, queue)] of open telemetry streams
+
+    def close(self) -> None:
+        for device in list(self._streams):
+            self.end_streams(device)
+
+    def end_streams(self, device_id: str) -> None:
         with self._lock:
             streams = self._streams.pop(device_id, [])
         for loop, queue in streams:
@@ -31,7 +48,7 @@ class TelemetryBridge:
         if not info.online:
             return
         loop, queue = asyncio.get_running_loop(), asyncio.Queue(maxsize=256)
-        decimator, counters = Decimator(max_rate_hz), self.counters["state"]
+        decimator, counters = Decimator(max_rate_hz), self.state_counters
 
         def on_state(sample) -> None:
             batch = counters.try_decode(sample.payload.to_bytes(), StateBatch)

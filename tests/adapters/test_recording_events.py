@@ -17,7 +17,8 @@ from clinic import wire_mapping as wm
 from clinic.db import Database
 from clinic.repositories import SessionRepo, TrialRepo
 from clinic.service import SessionService
-from clinic.zenoh_bus import ZenohBus, _Trial
+from clinic.zenoh_bus import ZenohBus
+from clinic.zenoh_trials import _Trial
 from learner.recording import TrialRecording
 from learner.service import LearnerService
 from rehab.processes import wait_until
@@ -103,9 +104,9 @@ class Learner:
 
 def bus_with_trial(session, learner: Learner, retry_s: float) -> ZenohBus:
     bus = ZenohBus(session, recording_timeout_s=10.0, recording_retry_s=retry_s)
-    bus._learner_online = lambda: True
-    bus._learner = learner
-    bus._trials["t-1"] = _Trial(DEVICE, "s-1", "demonstration", device_trial_id=3, started_ns=STARTED_NS)
+    bus.learner._online = lambda: True
+    bus.learner._ask = learner
+    bus.trials._trials["t-1"] = _Trial(DEVICE, "s-1", "demonstration", device_trial_id=3, started_ns=STARTED_NS)
     return bus
 
 
@@ -203,8 +204,8 @@ def clinic(session, tmp_path):
     ZenohBus whose learner answers 'trials' from a list (counted)."""
     learner = Learner()
     bus = ZenohBus(session)
-    bus._learner_online = lambda: True
-    bus._learner = learner
+    bus.learner._online = lambda: True
+    bus.learner._ask = learner
     db = clinic_with_unrecorded_demonstration(tmp_path)
     service = SessionService(db, bus, min_demonstrations=3)
     yield service, bus, learner, db
@@ -215,7 +216,7 @@ def clinic(session, tmp_path):
 
 def test_a_learner_back_is_asked_once_and_its_caught_up_recording_taken_from_its_event(clinic, session):
     service, bus, learner, db = clinic
-    bus._set_alive("rehab/alive/learner/learner-1", True)  # it starts, and has caught up nothing yet
+    bus.devices.set_alive("rehab/alive/learner/learner-1", True)  # it starts, and has caught up nothing yet
     service.drain()
     assert learner.asked == 1 and recording_of(db) == (0, None)  # the one catch-up question
     pub = session.declare_publisher(Keys("rehab").learner_recordings)
@@ -238,9 +239,9 @@ def test_a_recording_caught_up_before_the_rest_service_listened_is_found_by_the_
         session, tmp_path):  # fmt: skip
     learner = Learner([{"trial_uid": UID, "device_id": DEVICE, "trial_id": 3, "n_samples": 4000}])
     bus = ZenohBus(session)
-    bus._learner_online = lambda: True
-    bus._learner = learner
-    bus._set_alive("rehab/alive/learner/learner-1", True)  # online before the service starts
+    bus.learner._online = lambda: True
+    bus.learner._ask = learner
+    bus.devices.set_alive("rehab/alive/learner/learner-1", True)  # online before the service starts
     db = clinic_with_unrecorded_demonstration(tmp_path)
     service = SessionService(db, bus, min_demonstrations=3)
     try:
