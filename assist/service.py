@@ -36,7 +36,7 @@ import zenoh
 from assist.adaptive_pid import AdaptivePidSettings
 from assist.arrival_delay import ArrivalDelay
 from assist.controller import AssistController
-from assist.hot_path import CommandLoop, SessionTrial
+from assist.hot_path import NO_TRIAL, AssistedTrial, CommandLoop
 from assist.model_fetch import ModelFetcher
 from assist.performance import TrialPerformance
 from assist.status import publish_status, status_counters
@@ -103,7 +103,9 @@ class AssistService:
         self.stats = {"cycles": 0, "commands": 0, "zero_commands": 0, "commands_without_model": 0,
                       "model_swaps": 0, "models_rejected": 0, "late_states_skipped": 0, "idle_states": 0,
                       "unknown_trial_states": 0, "cycle_us_max": 0.0, "cycle_us_sum": 0.0}
-        self.trial = SessionTrial()
+        # The trial set up last (its start event, or a join mid-way): the hot path gets the same
+        # object (assist.hot_path.AssistedTrial); NO_TRIAL before the first.
+        self.trial: AssistedTrial = NO_TRIAL
         # Jobs for the worker thread: ("current", task | "*"), ("announcement", ann), ("trial", id).
         self._fetches: queue.Queue = queue.Queue()
         self._stop = threading.Event()
@@ -119,12 +121,12 @@ class AssistService:
         # Who sends these commands: a random id per instance (a restarted assist draws a new one),
         # so the gateway can tell two publishers apart and never interleave their commands.
         self.sender = secrets.randbits(63)
-        self.loop = CommandLoop(command_pub, keys.device_id, self._controllers[DEFAULT_CONTROLLER], self.models,
-                                self.trial, ArrivalDelay(self.settings.max_state_delay_s), self.counters["state"],
+        self.loop = CommandLoop(command_pub, keys.device_id, self.models,
+                                ArrivalDelay(self.settings.max_state_delay_s), self.counters["state"],
                                 self.stats, self.sender, float(self.settings.command_hold_s),
                                 ask_device=lambda trial_id: self._fetches.put(("trial", trial_id)))  # fmt: skip
-        self.joiner = TrialJoin(session, keys, self.settings.fetch_timeout_s, self.trial, self.fetcher,
-                                self._begin_trial)  # fmt: skip
+        self.joiner = TrialJoin(session, keys, self.settings.fetch_timeout_s, lambda: self.trial.trial_id,
+                                self.fetcher, self._begin_trial)  # fmt: skip
         self.summaries = SummaryPublisher(summary_pub, self.instance, self.counters["performance"])
         self._declared = [
             session.declare_subscriber(keys.session, self._on_session),
@@ -158,28 +160,25 @@ class AssistService:
             self._begin_trial(event.task, event.trial_id, event.session_id, bool(event.assist),
                               str(event.params.get("controller", DEFAULT_CONTROLLER)))
         elif event.event == "trial_ended" and event.trial_id == self.trial.trial_id:
-            perf, self.trial.perf = self.trial.perf, None
+            trial = self.trial
+            perf, trial.perf = trial.perf, None  # the hot path stops feeding it
+            # The model the hot path ran the trial with (its end is not applied yet); none if it
+            # never applied the trial's start (no state came: no command was computed).
+            prepared = trial.controller.model if self.loop.running is trial else None
             self.loop.post_trial_ended(event.trial_id)
             if perf is not None:
-                self._publish_summary(event, perf)
+                self.summaries.publish(event, trial, perf, prepared)
 
     def _begin_trial(self, task: str, trial_id: int, session_id: str, assist_on: bool, law: str) -> None:
         """Set up a trial (from its start event, or joined mid-way); the hot path applies it."""
-        controller = self._controllers.get(law, self._controllers[DEFAULT_CONTROLLER])
-        trial = self.trial
-        trial.task, trial.trial_id, trial.session_id = task, trial_id, session_id
-        trial.assist_on = assist_on
+        law = law if law in self._controllers else DEFAULT_CONTROLLER
         if task not in self.models:
             self._fetches.put(("current", task))
-        trial.perf = TrialPerformance(self.settings.pid.band_sigmas)
+        trial = AssistedTrial(trial_id, task, session_id, assist_on, law, self._controllers[law],
+                              TrialPerformance(self.settings.pid.band_sigmas))  # fmt: skip
+        self.trial = trial
         # The hot path takes the task's model when it applies the start (CommandLoop._apply_inbox).
-        self.loop.post_trial_started(controller, trial_id, task, assist_on)
-
-    def _publish_summary(self, event: SessionEvent, perf: TrialPerformance) -> None:
-        # The law and model the hot path ran the trial with (its end is not applied yet).
-        controller = self.loop.controller
-        law = next(name for name, c in self._controllers.items() if c is controller)
-        self.summaries.publish(event, perf, self.trial.assist_on, law, controller.model)
+        self.loop.post_trial_started(trial)
 
     # -- models ------------------------------------------------------------------------------
     def _request_current_models(self) -> None:

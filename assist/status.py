@@ -9,7 +9,7 @@ import time
 from typing import Callable, Mapping
 
 from assist.controller import PreparedModel
-from assist.hot_path import CommandLoop, SessionTrial
+from assist.hot_path import AssistedTrial, CommandLoop
 from wire.messages import DecodeCounters, ServiceStatus, encode
 
 log = logging.getLogger("rehab.assist")
@@ -17,15 +17,17 @@ log = logging.getLogger("rehab.assist")
 __all__ = ["publish_status", "status_counters"]
 
 
-def status_counters(stats: dict, trial: SessionTrial, loop: CommandLoop, models: Mapping[str, PreparedModel],
+def status_counters(stats: dict, trial: AssistedTrial, loop: CommandLoop, models: Mapping[str, PreparedModel],
                     verification: str, counters: Mapping[str, DecodeCounters]) -> dict:  # fmt: skip
-    """The status's counters (``cycle_us_sum`` reported as ``cycle_us_mean``)."""
+    """The status's counters (``cycle_us_sum`` reported as ``cycle_us_mean``): ``trial`` is the
+    trial set up last, ``assisting`` the one the hot path runs."""
     stats = dict(stats)
     cycles = max(stats["cycles"], 1)
     stats["cycle_us_mean"] = stats.pop("cycle_us_sum") / cycles
-    prepared = loop.controller.model if loop.run_trial else None
+    running = loop.running
+    prepared = running.controller.model if running.trial_id else None
     return {**stats, "trial_id": trial.trial_id, "task": trial.task,
-            "assisting": {"trial_id": loop.run_trial, "task": loop.run_task,
+            "assisting": {"trial_id": running.trial_id, "task": running.task,
                           "model_version": prepared.version if prepared else 0},
             "models": {t: {"version": m.version, "model_id": m.model_id} for t, m in list(models.items())},
             "model_verification": verification,

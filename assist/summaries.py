@@ -9,6 +9,7 @@ import time
 import zenoh
 
 from assist.controller import PreparedModel
+from assist.hot_path import AssistedTrial
 from assist.performance import TrialPerformance
 from wire.messages import ControlRequest, DecodeCounters, SessionEvent, TrialSummary, encode
 from wire.rpc import reply_bytes
@@ -30,13 +31,13 @@ class SummaryPublisher:
         self._seq = 0
         self.kept: list[TrialSummary] = []
 
-    def publish(self, event: SessionEvent, perf: TrialPerformance, assist_on: bool, controller: str,
+    def publish(self, event: SessionEvent, trial: AssistedTrial, perf: TrialPerformance,
                 prepared: PreparedModel | None) -> None:  # fmt: skip
-        """The summary of the trial ``event`` ended, measured by ``perf`` with ``prepared``."""
+        """The summary of ``trial``, which ``event`` ended, measured by ``perf`` with ``prepared``."""
         self._seq += 1
         summary = TrialSummary(
             self._seq, time.time_ns(), self._instance, trial_id=event.trial_id,
-            session_id=event.session_id, task=event.task, assist=assist_on, controller=controller,
+            session_id=event.session_id, task=event.task, assist=trial.assist_on, controller=trial.law,
             model_version=prepared.version if prepared else 0,
             model_id=prepared.model_id if prepared else "", **perf.summary())
         self.kept = (self.kept + [summary])[-self.KEPT:]

@@ -23,6 +23,7 @@ from wire import (
     CommandFlags, ForceCommand, Keys, SessionEvent, TrialRecord, decode, encode, encode_batch,
 )  # fmt: skip
 from wire.state_batch import ROW
+from wire.messages import TrialSummary
 
 DEVICE = "hd2-1"
 KEYS = Keys("rehab", DEVICE)
@@ -507,3 +508,53 @@ def test_a_forged_or_tampered_model_is_refused_counted_and_the_last_good_one_kep
     swapped = drive.states(1, 20)
     assert [c.model_version for c in swapped] == [2] * 20 and swapped[0].flags & CommandFlags.MODEL_SWAPPED
     assert service.status_counters()["models_rejected"] == 6
+
+
+# -- one record of the running trial ------------------------------------------------------------
+def _summaries(session: FakeSession) -> list[TrialSummary]:
+    return [decode(p, TrialSummary) for p in session.publishers[KEYS.trial_summaries].payloads]
+
+
+def test_the_trial_is_one_record_the_hot_path_runs_and_the_summary_reports():
+    """The trial set up on its start event is the very object the hot path runs (no copy of
+    its fields that could drift), and its summary names that trial's law and model."""
+    from wire.tasks import FIXED_GAIN_CONTROLLER
+
+    session = FakeSession()
+    service = AssistService(session, KEYS, NEVER_LATE)
+    try:
+        drive = Driver(service, session)
+        service.fetcher.accept("door", door_model(3))
+        drive.start(1, "door", controller=FIXED_GAIN_CONTROLLER)
+        assert _assisted(drive.states(1, 10), 3)
+        assert service.loop.running is service.trial and service.trial.law == FIXED_GAIN_CONTROLLER
+        counters = service.status_counters()
+        assert (counters["trial_id"], counters["assisting"]["trial_id"]) == (1, 1)
+        drive.end(1, "door")
+        (summary,) = _summaries(session)
+        assert (summary.trial_id, summary.controller, summary.model_version) == (1, FIXED_GAIN_CONTROLLER, 3)
+        assert service.trial.perf is None  # taken at the end: the hot path feeds it no more
+        drive.states(0, 1)  # the next cycle applies the end
+        assert service.loop.running.trial_id == 0 and service.status_counters()["assisting"]["trial_id"] == 0
+    finally:
+        service.close()
+
+
+def test_a_trial_that_ended_before_its_first_state_reports_no_model():
+    """No state of it came, so no command was computed with any model: its summary says none
+    (not the model the controller held from an earlier trial)."""
+    session = FakeSession()
+    service = AssistService(session, KEYS, NEVER_LATE)
+    try:
+        drive = Driver(service, session)
+        service.fetcher.accept("door", door_model(3))
+        drive.start(1, "door")
+        assert _assisted(drive.states(1, 5), 3)
+        drive.end(1, "door")
+        drive.start(2, "door")
+        drive.end(2, "door")  # before any state of trial 2
+        first, second = _summaries(session)
+        assert (first.trial_id, first.model_version) == (1, 3)
+        assert (second.trial_id, second.model_version, second.model_id) == (2, 0, "")
+    finally:
+        service.close()
