@@ -62,8 +62,13 @@ class GatewayCore:
     A device whose clock does not advance for ``device_stall_s`` of our clock is a fault (a
     backstop: a device that checks itself, like the UDP bridge at 20 ms, names the cause first).
     Every cycle's sample is packed into the outgoing :class:`wire.StateBatch`, published every
-    ``publish_every`` cycles (1: per-sample mode), at once when a trial starts or ends (a batch
-    never spans two trials, and a trial's last samples go out before its end event).
+    ``publish_every`` cycles during a trial (1: per-sample mode) and every
+    ``idle_publish_every`` cycles between trials (default: the same), at once when a trial
+    starts or ends (a batch never spans two trials, and a trial's last samples go out before
+    its end event). Between trials nobody closes a loop on the stream (the assist answers
+    trial states only, the learner records trials only): a screen is all that reads it, and a
+    slower idle stream spares the router, the assist and the learner most of a device's
+    messages while it waits for its next patient.
     """
 
     def __init__(self, device, task, safety: Safety, publish_state: Callable[[bytes], Any],
@@ -71,9 +76,11 @@ class GatewayCore:
                  make_task: Callable[[str], Any] | None = None, wall_ns: Callable[[], int] = time.time_ns,
                  clock: Callable[[], float] = time.perf_counter, keep_trials: int = 4,
                  success_check_every: int = 100, device_stall_s: float = 0.040,
-                 publish_every: int = 1) -> None:  # fmt: skip
-        if not 1 <= publish_every <= MAX_ROWS:
-            raise ValueError(f"publish_every={publish_every} must be in [1, {MAX_ROWS}]")
+                 publish_every: int = 1, idle_publish_every: int | None = None) -> None:  # fmt: skip
+        idle_publish_every = publish_every if idle_publish_every is None else idle_publish_every
+        for name, every in (("publish_every", publish_every), ("idle_publish_every", idle_publish_every)):
+            if not (type(every) is int and 1 <= every <= MAX_ROWS):
+                raise ValueError(f"{name}={every!r} must be an int in [1, {MAX_ROWS}]")
         self.device, self.task, self.safety = device, task, safety
         self.publish_state, self.emit, self.wall_ns = publish_state, emit, wall_ns
         self.clock = clock
@@ -86,7 +93,8 @@ class GatewayCore:
         self.device_stall_s = device_stall_s
         self.seq = 0
         self.publish_every = publish_every
-        self._batch = bytearray(ROW.size * publish_every)
+        self.idle_publish_every = idle_publish_every
+        self._batch = bytearray(ROW.size * max(publish_every, idle_publish_every))
         self._batch_view = memoryview(self._batch)
         self._batch_n = 0
         self._batch_trial = 0
@@ -331,7 +339,7 @@ class GatewayCore:
         if log is not None:
             log.append_packed(self._batch_view[at:at + _ROW_SIZE])
         self._batch_n += 1
-        if self._batch_n >= self.publish_every:
+        if self._batch_n >= (self.publish_every if log is not None else self.idle_publish_every):
             self._flush()
         changed = (flags ^ self._prev_flags) & 0b1111
         if changed:

@@ -21,6 +21,12 @@ from wire.tasks import TASK_NAMES
 
 log = logging.getLogger("rehab.gateway")
 
+#: The state stream's rate between trials. Nothing closes a loop on it then (the assist answers
+#: trial states only, the learner records trials only); a screen showing the idle handle needs
+#: no more than 50 Hz, and each message not sent is one the router, the assist and the learner
+#: do not handle (a clinic's devices wait for their next patient most of the day).
+IDLE_STREAM_RATE_HZ = 50.0
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Gateway flags plus the shared network flags."""
@@ -31,6 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stream-rate-hz", type=float, default=250.0,
                         help="state messages per second, each carrying every sample since the "
                              "last (250: 4 samples a message; 1000: the per-sample round trip)")
+    parser.add_argument("--idle-stream-rate-hz", type=float, default=IDLE_STREAM_RATE_HZ,
+                        help="state messages per second between trials, when only a screen reads "
+                             f"them (default {IDLE_STREAM_RATE_HZ:g}: 20 samples a message; every "
+                             "sample is still sent)")
     parser.add_argument("--status-period-s", type=float, default=0.5)
     parser.add_argument("--max-force-n", type=float, default=20.0,
                         help="total force limit, per axis and on the vector's norm")
@@ -58,14 +68,14 @@ def _host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def stream_period_cycles(rate_hz: float, stream_rate_hz: float) -> int:
+def stream_period_cycles(rate_hz: float, stream_rate_hz: float, flag: str = "--stream-rate-hz") -> int:
     """Loop cycles per state message; the stream rate must divide the loop rate."""
     if not (rate_hz > 0 and stream_rate_hz > 0 and stream_rate_hz <= rate_hz):
-        raise InvalidSettingsError(f"--stream-rate-hz {stream_rate_hz} must be in (0, {rate_hz}]")
+        raise InvalidSettingsError(f"{flag} {stream_rate_hz} must be in (0, {rate_hz}]")
     cycles = round(rate_hz / stream_rate_hz)
     if abs(cycles * stream_rate_hz - rate_hz) > 1e-6 * rate_hz:
         raise InvalidSettingsError(
-            f"--stream-rate-hz {stream_rate_hz} must divide --rate-hz {rate_hz} (e.g. 250, 500, 1000)")
+            f"{flag} {stream_rate_hz} must divide --rate-hz {rate_hz} (e.g. 250, 500, 1000)")
     return cycles
 
 
@@ -74,6 +84,7 @@ def build_core_factory(args: argparse.Namespace, extra_stop: list):
     from gateway.loop import GatewayCore
     from gateway.safety import Safety, SafetyLimits
     from simulator.tasks import make_task
+    from wire.state_batch import MAX_ROWS
 
     if args.device == "sim":
         from gateway.device import SimDevice
@@ -101,11 +112,16 @@ def build_core_factory(args: argparse.Namespace, extra_stop: list):
     )
     task = make_task(args.task)
     publish_every = stream_period_cycles(args.rate_hz, args.stream_rate_hz)
+    idle_every = stream_period_cycles(args.rate_hz, args.idle_stream_rate_hz, "--idle-stream-rate-hz")
+    if not idle_every <= MAX_ROWS:
+        raise InvalidSettingsError(f"--idle-stream-rate-hz {args.idle_stream_rate_hz} puts {idle_every} "
+                                   f"samples in a message; at most {MAX_ROWS}")
 
     def factory(publish_state, emit):
         return GatewayCore(device, task, Safety(limits), publish_state, emit,
                            device_id=args.device_id, rate_hz=args.rate_hz, make_task=make_task,
-                           keep_trials=args.keep_trials, publish_every=publish_every)  # fmt: skip
+                           keep_trials=args.keep_trials, publish_every=publish_every,
+                           idle_publish_every=idle_every)  # fmt: skip
 
     return factory
 

@@ -9,6 +9,7 @@ from gateway.errors import DeviceFault, TrialError
 from gateway.loop import CommandSlot, CycleStats, DeadlineSchedule, GatewayCore, run_guarded, run_loop
 from gateway.safety import Safety
 from wire import FaultEvent, ForceCommand, SessionEvent, StateBatch, StateFlags, decode, decode_states
+from wire.state_batch import MAX_ROWS
 
 
 def test_deadlines_are_absolute_and_late_cycles_counted():
@@ -451,3 +452,31 @@ def test_success_is_checked_on_the_new_rows_only_and_ends_the_trial():
     log = core.trials.get(1)
     assert log.end_reason == "success" and log.n_rows == 200  # the check after the reach
     assert reach.fed == [100, 100]  # each check saw only the rows since the one before
+
+
+def test_between_trials_states_go_out_at_the_idle_rate_every_sample_still_once():
+    dev, out = FakeDevice(), []
+    core = GatewayCore(dev, SpringTask(), Safety(), lambda b: out.append(("states", b)),
+                       lambda e: out.append(("event", e)), wall_ns=lambda: 123, clock=Clock(),
+                       publish_every=4, idle_publish_every=20)  # fmt: skip
+    for _ in range(45):  # idle: two full batches of 20, 5 samples waiting
+        core.cycle()
+    core.submit("start_trial", {"task": "spring", "duration_s": 0.02})
+    for _ in range(20 + 60):  # the trial's 20 samples, then idle again
+        core.cycle()
+    batches = [decode(b, StateBatch) for kind, b in out if kind == "states"]
+    seqs = [s.seq for b in batches for s in b.states()]
+    assert seqs == list(range(1, len(seqs) + 1))  # every sample exactly once, in order
+    sizes = [(b.trial_id, b.n) for b in batches]
+    assert sizes[:3] == [(0, 20), (0, 20), (0, 5)]  # idle at 20, flushed early when the trial starts
+    trial = [n for tid, n in sizes if tid == 1]
+    assert 20 <= sum(trial) <= 22 and max(trial) <= 4  # the trial (0.02 s) at its own rate
+    after = [n for tid, n in sizes[3 + len(trial):]]
+    assert after and all(n == 20 for n in after)  # idle again at the idle rate
+
+
+@pytest.mark.parametrize("every", [0, MAX_ROWS + 1, 2.5])
+def test_an_idle_batch_size_outside_a_state_batch_is_refused(every):
+    with pytest.raises(ValueError, match="idle_publish_every"):
+        GatewayCore(FakeDevice(), SpringTask(), Safety(), lambda b: None, lambda e: None,
+                    publish_every=4, idle_publish_every=every)  # fmt: skip
