@@ -11,7 +11,7 @@ import pytest
 from gateway.loop import DeadlineSchedule
 from tests.integration.conftest import matched_publisher, wait_for
 from wire import (
-    DecodeCounters, DeviceStatus, Keys, SessionEvent, StateBatch, StateFlags, decode_states,
+    DecodeCounters, DeviceStatus, Keys, SessionEvent, StateBatch, StateFlags, decode, decode_states,
     encode_command,
 )  # fmt: skip
 from wire import qos
@@ -54,6 +54,12 @@ class Listener:
             raw = self.states[start:]
         return [s for b in raw for s in decode_states(b)]
 
+    def decoded_batches(self, start=0):
+        """The messages from index ``start`` on, as StateBatches."""
+        with self.lock:
+            raw = self.states[start:]
+        return [decode(b, StateBatch) for b in raw]
+
     def last_state(self):
         with self.lock:
             return decode_states(self.states[-1])[-1] if self.states else None
@@ -77,7 +83,7 @@ def start_trial(session, **params):
     return call(session, KEYS.control, "start_trial", base, timeout_s=5.0)
 
 
-def test_states_stream_every_cycle_on_the_device_clock(gateway):
+def test_states_stream_every_cycle_on_the_device_clock(gateway, zsession):
     """Behaviour, not speed (the rate is measured by ``rehab bench loop``): states keep coming,
     numbered in order, one per 1 ms of device time, and the status counts the cycles."""
     proc, listener = gateway
@@ -91,13 +97,21 @@ def test_states_stream_every_cycle_on_the_device_clock(gateway):
                                for a, b in consecutive)  # fmt: skip
     with listener.lock:
         sizes = [decode_states(b) for b in listener.states[n0:]]
-    assert {len(batch) for batch in sizes} == {4}  # the default stream: 4 samples a message
+    assert {len(batch) for batch in sizes} == {20}  # between trials: 50 Hz, 20 samples a message
     first = wait_for(lambda: listener.status and listener.status[-1], 5, what="a status")
     later = wait_for(lambda: listener.status[-1].seq > first.seq and listener.status[-1], 5,
                      what="a later status")  # fmt: skip
     assert later.cycles > first.cycles and later.loop_rate_hz > 0
     print(f"\nstatus: loop {later.loop_rate_hz:.0f} Hz, jitter {later.period_jitter_us:.0f} us, "
           f"late {later.late_cycles}")
+    # In a trial, the default stream: 4 samples a message (250 Hz), the first and the last
+    # batch of the trial possibly shorter (a batch never spans two trials).
+    n1 = len(listener.states)
+    trial_id = start_trial(zsession)["trial_id"]
+    wait_for(lambda: sum(1 for b in listener.decoded_batches(n1) if b.trial_id == trial_id) > 50, 30,
+             what="50 state messages of the trial")  # fmt: skip
+    in_trial = [b.n for b in listener.decoded_batches(n1) if b.trial_id == trial_id]
+    assert set(in_trial[1:-1]) == {4}, in_trial
 
 
 class Answerer:
