@@ -25,13 +25,20 @@ How the variability enters is ``coupling``:
     stay 2σ short for the whole trial: a task held at the band's edge, e.g. a door 0.3 N short
     of the therapist's hold force, is never done). It is driven only as the patient's own error
     leaves the band and forgets, at the leak rate, while the patient alone is inside it;
-  - optionally (``lag_tolerance_s`` > 0, ``PROGRESS_BAND``) the band has a width in time: the
-    therapist's force is looked up at the patient's progress along the therapist's mean hand
-    path, up to ``lag_tolerance_s`` behind the clock
+  - the band has a width in time (``lag_tolerance_s`` > 0; 0.3 s by default, 0 in
+    ``CLOCK_BAND``): the therapist's force is looked up at the patient's progress along the
+    therapist's mean hand path, up to ``lag_tolerance_s`` behind the clock
     (:class:`learner.time_reference.ProgressClock`, applied by ``assist.controller``): a
     patient a little behind the therapist's schedule is compared with where they are, not
     pushed toward where the therapist already was (on the cake that push pointed the knife
     along the therapist's later tangent, off the arc);
+  - a patient *held up* — further behind than the tolerance, so that the reference runs pinned
+    at ``lag_tolerance_s`` behind the clock — is recentred at ``late_recentre_per_s`` even while
+    their own force is inside the band, and that help is not forgotten while it lasts: on a wide
+    band (a K = 2 door model) a patient can stall inside it, short of the door's target, where
+    neither integral is otherwise driven. Slowly (0.5/s against the 2/s of the recentring
+    outside the band): the help is what gets the patient going again, not the therapist's whole
+    force, so little of it is given inside the band (docs/METHOD.md, issue 14);
   - the gains are scheduled on ρ = y²/w² (eq. 12 written with e² against Σ², dimensionless):
     ``K = clamp(K0 + K'(ρ − 1), 0, K_max)`` — below K0 inside the band, K0 at its edge, above it
     outside (likewise I and D; K' here has no unit). On the task's error, not the patient's own:
@@ -74,7 +81,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["COUPLINGS", "PROGRESS_BAND", "PidGains", "AdaptivePidSettings", "AdaptivePid", "PidTerms"]
+__all__ = ["CLOCK_BAND", "COUPLINGS", "PROGRESS_BAND", "PidGains", "AdaptivePidSettings", "AdaptivePid", "PidTerms"]
 
 #: How the therapist's variability enters the law (module doc).
 COUPLINGS = ("band", "gains")
@@ -114,9 +121,13 @@ class AdaptivePidSettings:
     rate (1/s) at the band's centre, ``recentre_per_s`` the slow integral gain (1/s) on the error
     to the mean, ``error_filter_s`` the time constant of the patient error its proportional term
     sees, ``lag_tolerance_s`` how far behind the clock the patient's progress may index the
-    reference (0, the default: the clock alone). ``PROGRESS_BAND`` is the band law with a width
-    in time (0.5 s, recentring 1.5/s): it leaves the cake's patients more of the work but left a
-    door patient without help on a wide (K = 2) door band (docs/METHOD.md, issue 14).
+    reference (0: the clock alone), ``late_recentre_per_s`` the recentring rate (1/s) for a
+    patient held up — the reference pinned ``lag_tolerance_s`` behind the clock — whether or not
+    their own force is inside the band (0: off). The defaults are the band law measured in
+    docs/METHOD.md (issue 14, session 6: a 0.3 s width in time, recentring 2/s, forgetting 20/s,
+    0.5/s for a patient held up). Kept as options: ``CLOCK_BAND`` (the default before, the clock
+    alone) and ``PROGRESS_BAND`` (0.5 s, 1.5/s: it left a door patient without help on a wide,
+    K = 2, door band); the printed law is ``coupling="gains"``.
     """
 
     gains: PidGains = field(default_factory=PidGains)
@@ -124,10 +135,11 @@ class AdaptivePidSettings:
     coupling: str = "band"
     form: str = "sigma"
     band_sigmas: float = 2.0
-    leak_per_s: float = 5.0
-    recentre_per_s: float = 3.0
+    leak_per_s: float = 20.0
+    recentre_per_s: float = 2.0
     error_filter_s: float = 0.03
-    lag_tolerance_s: float = 0.0
+    lag_tolerance_s: float = 0.3
+    late_recentre_per_s: float = 0.5
     derivative_filter_s: float = 0.05
     integral_limit_n: float = 8.0
     force_limit_n: float = 12.0
@@ -143,7 +155,7 @@ class AdaptivePidSettings:
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be finite and > 0; got {value!r}")
-        for name in ("leak_per_s", "recentre_per_s", "error_filter_s", "lag_tolerance_s"):
+        for name in ("leak_per_s", "recentre_per_s", "error_filter_s", "lag_tolerance_s", "late_recentre_per_s"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and ≥ 0; got {value!r}")
@@ -154,8 +166,10 @@ class AdaptivePidSettings:
         return self.adaptive and self.coupling == "band"
 
 
-#: The band law with a width in time (issue 14; module doc), an option, not the default.
-PROGRESS_BAND = AdaptivePidSettings(lag_tolerance_s=0.5, recentre_per_s=1.5)
+#: The band law with the clock alone: the default until issue 14's session 6 (docs/METHOD.md).
+CLOCK_BAND = AdaptivePidSettings(leak_per_s=5.0, recentre_per_s=3.0, lag_tolerance_s=0.0, late_recentre_per_s=0.0)
+#: The band law with a 0.5 s width in time (issue 14; module doc), an option, not the default.
+PROGRESS_BAND = AdaptivePidSettings(leak_per_s=5.0, recentre_per_s=1.5, lag_tolerance_s=0.5, late_recentre_per_s=0.0)
 
 
 @dataclass(frozen=True)
@@ -234,7 +248,8 @@ class AdaptivePid:
         per_axis = [self._axis_gains(float(e), float(s)) for e, s in zip(np.ravel(error_n), np.ravel(spread))]
         return np.array(per_axis, dtype=float).T
 
-    def step(self, expected_force_n, measured_force_n, spread, dt_s: float, own_output_n=None) -> PidTerms:
+    def step(self, expected_force_n, measured_force_n, spread, dt_s: float, own_output_n=None,
+             lateness: float = 0.0) -> PidTerms:  # fmt: skip
         """Advance one sample of ``dt_s`` seconds and return the saturated assistance (p,).
 
         Vectors are length-p sequences of floats. ``spread`` is σ per axis (N) for form
@@ -243,7 +258,7 @@ class AdaptivePid:
         None, eq. 10 as printed.
         """
         if self._uses_band:
-            return self._step_band(expected_force_n, measured_force_n, spread, dt_s, own_output_n)
+            return self._step_band(expected_force_n, measured_force_n, spread, dt_s, own_output_n, lateness)
         cfg = self.settings
         limit, i_limit = cfg.force_limit_n, cfg.integral_limit_n
         alpha = dt_s / (cfg.derivative_filter_s + dt_s) if dt_s > 0 else 0.0
@@ -278,7 +293,8 @@ class AdaptivePid:
         self._last_error = errors
         return PidTerms(tuple(forces), tuple(errors), tuple(ks), tuple(is_), tuple(ds), saturated)
 
-    def _step_band(self, expected_force_n, measured_force_n, spread, dt_s: float, own_output_n) -> PidTerms:
+    def _step_band(self, expected_force_n, measured_force_n, spread, dt_s: float, own_output_n,
+                   lateness: float = 0.0) -> PidTerms:  # fmt: skip
         """``step`` for the band coupling (module doc), axis by axis."""
         cfg = self.settings
         limit, i_limit, band, leak, slow = (cfg.force_limit_n, cfg.integral_limit_n, self._band, cfg.leak_per_s,
@@ -287,6 +303,8 @@ class AdaptivePid:
         beta = dt_s / (cfg.error_filter_s + dt_s) if dt_s > 0 and cfg.error_filter_s > 0 else 1.0
         cooperative = own_output_n is not None
         last, smooth = self._last_error, self._e_filtered
+        # a patient held up, the reference pinned at the tolerance behind the clock (module doc)
+        late = lateness >= 1.0 and cfg.late_recentre_per_s > 0.0 and cfg.lag_tolerance_s > 0.0
         if smooth is None:
             smooth = self._e_filtered = [float(expected_force_n[j]) - float(measured_force_n[j]) for j in range(self.p)]
         forces, errors, beyonds, ks, is_, ds = [], [], [], [], [], []
@@ -313,7 +331,13 @@ class AdaptivePid:
             alone = 1.0 - (smooth[j] / width) ** 2 if width > 0.0 and abs(smooth[j]) < width else 0.0
             held, held_slow = self._integral[j], self._slow_integral[j]
             proposed = held + (i * residual - leak * weight * held) * dt_s
-            proposed_slow = held_slow + (slow * task * outside - leak * alone * held_slow) * dt_s
+            if late:
+                # held up: recentred whether or not the patient's own force is inside the band,
+                # and that help is not forgotten while it lasts
+                drive = max(slow * outside, cfg.late_recentre_per_s)
+                proposed_slow = held_slow + drive * task * dt_s
+            else:
+                proposed_slow = held_slow + (slow * task * outside - leak * alone * held_slow) * dt_s
             unsaturated = self._band_output(proposed + proposed_slow + d * self._d_filtered[j], smooth[j], k, width,
                                             cooperative)
             # Conditional integration, each integral in the direction it would push.

@@ -323,7 +323,7 @@ class AssistController:
             return AssistOutput(_ZERO, AssistFlag.ASSIST_DISABLED, mean, sigma, patient_error, hand)
         spread = sigma if self.settings.form == "sigma" else [s * s for s in sigma]
         own = [v[b + _ASSIST + a] for a in ix] if self.law.error == "cooperative" and has_applied else None
-        terms = pid.step(mean, measured, spread, dt, own)
+        terms = pid.step(mean, measured, spread, dt, own, 0.0 if progress is None else progress.lateness)
         flags = AssistFlag.SATURATED if terms.saturated else AssistFlag.NONE
         ramp = self.law.soft_start_s
         fade = 1.0 if trial_time_s >= ramp else trial_time_s / ramp

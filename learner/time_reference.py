@@ -153,6 +153,12 @@ class ProgressClock:
         return min(max(row, 0), path.last)
 
     @property
+    def lateness(self) -> float:
+        """How far behind the clock the reference runs, as a fraction of ``lag_s`` (0 on or
+        ahead of schedule, 1 pinned at the tolerance: the patient is at least ``lag_s`` behind)."""
+        return self._lag / self.lag_s if self.lag_s > 0.0 else 0.0
+
+    @property
     def progress_s(self) -> float:
         """Where along the therapist's schedule the patient's progress was last found, s."""
         return self.path.t0 + self._row * self._step_s if self.path.inv_step > 0 else self.path.t0

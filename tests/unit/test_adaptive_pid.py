@@ -1,6 +1,7 @@
 """The assistance law (eq. 10–12) and the assist cycle, on synthetic inputs."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -331,3 +332,43 @@ def test_printed_law_is_unchanged_when_selected(form, cooperative):
 def test_fixed_gain_baseline_is_unchanged_whatever_the_coupling(coupling):
     got = _drive(AdaptivePidSettings(adaptive=False, coupling=coupling), True)
     np.testing.assert_allclose(got, _FIXED, rtol=0, atol=1e-9)
+
+
+# -- the band law's recentring for a patient held up (issue 14, late_recentre_per_s) --------------
+def run_held_up(settings, lateness, patient=3.4, seconds=3.0):
+    """The cooperative loop on one axis with the reference's lateness held at ``lateness``."""
+    pid = AdaptivePid(settings, p=1)
+    own, out = 0.0, []
+    for _ in range(int(seconds / DT)):
+        own = pid.step([4.0], [patient], [0.5], DT, [own], lateness).force_n[0]
+        out.append(own)
+    return np.asarray(out)
+
+
+HELD_UP = AdaptivePidSettings(lag_tolerance_s=0.3, late_recentre_per_s=0.5)
+
+
+def test_a_patient_held_up_inside_the_band_is_recentred_slowly():
+    # 0.6 N short of 4 N, inside the ±1 N band: on schedule nothing is added (the band law);
+    # pinned at the lag tolerance (lateness 1) the help grows, at the slow rate, toward the
+    # shortfall — the K = 2 door of a live full demo, where a patient inside the band stalled.
+    assert np.abs(run_held_up(HELD_UP, lateness=0.0)).max() < 1e-9
+    assert np.abs(run_held_up(HELD_UP, lateness=0.99)).max() < 1e-9  # late, within the tolerance
+    held = run_held_up(HELD_UP, lateness=1.0, seconds=8.0)
+    assert held[int(0.5 / DT)] < 0.3  # slow: 0.5/s, not the fast integral's I0
+    assert held[-1] == pytest.approx(0.6, abs=0.05)
+    assert np.abs(np.diff(held)).max() < 0.01  # no step
+    # off (0, the default) or without a tolerance in time: the band law as before
+    off = replace(HELD_UP, late_recentre_per_s=0.0)
+    assert np.abs(run_held_up(off, lateness=1.0)).max() < 1e-9
+    assert np.abs(run_held_up(replace(HELD_UP, lag_tolerance_s=0.0), lateness=1.0)).max() < 1e-9
+
+
+def test_help_given_to_a_patient_held_up_is_forgotten_once_on_schedule():
+    pid = AdaptivePid(HELD_UP, p=1)
+    own = 0.0
+    for n in range(int(6.0 / DT)):
+        own = pid.step([4.0], [3.4], [0.5], DT, [own], 1.0 if n * DT < 4.0 else 0.0).force_n[0]
+        if n * DT == pytest.approx(4.0, abs=DT / 2):
+            assert own > 0.4
+    assert abs(own) < 0.05

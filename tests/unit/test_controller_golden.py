@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from assist.adaptive_pid import PROGRESS_BAND, AdaptivePidSettings
+from assist.adaptive_pid import CLOCK_BAND, PROGRESS_BAND, AdaptivePidSettings
 from assist.controller import AssistController, AssistLaw, PreparedModel
 from assist.performance import TrialPerformance
 from learner.impedance_model import ImpedanceModel
@@ -54,9 +54,9 @@ def _rows(p_axes: tuple[int, ...], n: int = 800) -> list[list[float]]:
     return rows
 
 
-# The band law as the values were recorded (and the default): the clock reference alone and
-# recentring at 3/s (PROGRESS_BAND, the band with a width in time, is the last test).
-CLOCK_BAND = AdaptivePidSettings(recentre_per_s=3.0, lag_tolerance_s=0.0)
+# The band law as the values were recorded (the default until issue 14's session 6): the clock
+# reference alone, recentring at 3/s, forgetting at 5/s (assist.adaptive_pid.CLOCK_BAND; the
+# band with a width in time, PROGRESS_BAND and the default, is the last test).
 
 SCENARIOS = {
     "door_time": ((0,), CLOCK_BAND, AssistLaw(), True),
@@ -149,11 +149,13 @@ def test_the_batch_driver_reproduces_the_golden_values(name, batch_size):
     _check(name, scenario_outputs(name, batch=True, batch_size=batch_size))
 
 
+@pytest.mark.parametrize("settings", [PROGRESS_BAND, AdaptivePidSettings()], ids=["progress_band", "default"])
 @pytest.mark.parametrize("axes", [(0,), (0, 1)])
-def test_the_batch_driver_is_the_per_sample_step_under_the_band_law_with_a_width_in_time(axes):
-    """PROGRESS_BAND reads the reference at the patient's progress (a stateful clock): both
+def test_the_batch_driver_is_the_per_sample_step_under_the_band_law_with_a_width_in_time(axes, settings):
+    """The band law with a width in time (PROGRESS_BAND, and the default: its recentring of a
+    patient held up too) reads the reference at the patient's progress (a stateful clock): both
     drivers give the same outputs, sample for sample."""
-    SCENARIOS["default"] = (axes, PROGRESS_BAND, AssistLaw(), True)
+    SCENARIOS["default"] = (axes, settings, AssistLaw(), True)
     try:
         single = scenario_outputs("default", batch=False)
         for batch_size in (4, 64):

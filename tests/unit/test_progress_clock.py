@@ -62,6 +62,19 @@ def test_far_behind_the_reference_is_never_more_than_the_lag_behind_the_clock():
     assert [at for t, at in stalled if t > 3.0] == pytest.approx([t - 0.5 for t, _ in stalled if t > 3.0])
 
 
+def test_lateness_is_the_lag_as_a_fraction_of_the_tolerance_one_when_held_up():
+    # what the band law's recentring of a patient held up reads (assist.adaptive_pid)
+    def lateness(hand_at, t_end):
+        clock = ProgressClock(_Path(), lag_s=0.5)
+        _follow(clock, hand_at, t_end)
+        return clock.lateness
+
+    assert lateness(lambda t: 0.01 * t, 4.0) == 0.0  # on schedule
+    assert lateness(lambda t: 0.01 * max(t - 0.2, 0.0), 4.0) == pytest.approx(0.4, abs=0.03)
+    assert lateness(lambda t: 0.01 * min(t, 2.0), 4.0) == 1.0  # stalled: pinned at the tolerance
+    assert ProgressClock(_Path(), lag_s=0.0).lateness == 0.0
+
+
 def test_ahead_of_the_therapist_the_reference_is_the_clock_and_progress_never_goes_back():
     clock = ProgressClock(_Path(), lag_s=0.5)
     ahead = _follow(clock, lambda t: 0.01 * (t + 1.0))
@@ -96,10 +109,11 @@ def test_works_on_a_tabulated_model_path():
 
 
 def test_only_the_band_law_reads_the_reference_at_the_patients_progress():
-    """The fixed-gain baseline, the printed law and the default band law compare with the clock;
-    the band law with a width in time with a moment at most its lag tolerance behind it (a
+    """The fixed-gain baseline, the printed law and the clock-only band law compare with the clock;
+    the band law with a width in time (the default, 0.3 s; PROGRESS_BAND, 0.5 s) with a moment at
+    most its lag tolerance behind it (a
     stalled patient: exactly that)."""
-    from assist.adaptive_pid import PROGRESS_BAND, AdaptivePidSettings
+    from assist.adaptive_pid import CLOCK_BAND, PROGRESS_BAND, AdaptivePidSettings
     from assist.controller import AssistController, PreparedModel
     from learner import ImpedanceModel
     from learner.synthetic import door_demonstrations
@@ -108,7 +122,7 @@ def test_only_the_band_law_reads_the_reference_at_the_patients_progress():
     prepared = PreparedModel(model, (0,), 200.0, 10.0)
     clock_mean = lambda t: prepared.reference([0.0], t, True)[0][0]  # noqa: E731
     for settings, lag in ((AdaptivePidSettings(adaptive=False), 0.0), (AdaptivePidSettings(coupling="gains"), 0.0),
-                          (PROGRESS_BAND, 0.5), (AdaptivePidSettings(), 0.0)):
+                          (PROGRESS_BAND, 0.5), (CLOCK_BAND, 0.0), (AdaptivePidSettings(), 0.3)):
         ctl = AssistController(settings)
         ctl.set_model(prepared)
         ctl.start_trial(1, True)
