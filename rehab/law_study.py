@@ -1,12 +1,15 @@
 """The assistance law, studied offline: the quick (or full) demo's reproduction phase in one
 process, on real MuJoCo physics, with any ``AdaptivePidSettings`` override (issue 14).
 
-    python -m rehab.law_study door|cake [--full] [--components K] [--seeds N] [key=value ...]
+    python -m rehab.law_study door|cake [--full] [--components K] [--seeds N] [--law NAME] [key=value ...]
 
 e.g. ``python -m rehab.law_study cake lag_tolerance_s=0.5 recentre_per_s=1.5``. ``--components``
 fits the model at a given K instead of the held-out choice (the full demo's live door once came
 out at K = 2); ``--seeds N`` runs each patient on the demo's seed and the N − 1 after it, the
-adaptive law against the fixed one on the same seed, and prints the share gains. Same seeds and
+adaptive law against the fixed one on the same seed, and prints the share gains and the
+adaptive:fixed ratios of the assist inside the band (both from ``rehab.report``'s comparison).
+``--law`` starts from a named law (``clock_band``, ``progress_band``, ``printed``; default: the
+service's default). Same seeds and
 plans as ``rehab demo`` (door base seed 1, cake 2; demonstrations seed·1000+i; reproduction k:
 seed·1000+500+k, the fixed-gain trial on the adaptive trial's seed), the assist's real
 controller fed 4-sample batches one stream period late, trials ending on success (checked every
@@ -24,13 +27,13 @@ from dataclasses import fields, replace
 
 import numpy as np
 
-from assist.adaptive_pid import AdaptivePidSettings
+from assist.adaptive_pid import CLOCK_BAND, PROGRESS_BAND, AdaptivePidSettings
 from assist.controller import AssistController, AssistLaw, PreparedModel
 from assist.performance import TrialPerformance
 from gateway.trials import COLUMNS, assist_measures
 from learner import ImpedanceModel
 from learner.time_reference import TimeReference
-from rehab.report import task_claims, trial_entry
+from rehab.report import fixed_gain_comparison, task_claims, trial_entry
 from simulator.device import SimulatedHD2
 from simulator.episode import _cycle, _Log, _n_steps, _record, generate_demonstrations
 from simulator.people import NOMINAL_DAMPING_N_S_M, NOMINAL_STIFFNESS_N_M, make_person
@@ -144,6 +147,11 @@ def experiment(task_name: str, adaptive: AdaptivePidSettings, full: bool = False
             "entries": entries, "sweep": sweep, "claims": task_claims(entries, sweep)}
 
 
+#: Named laws ``--law`` starts from (the overrides apply to it): the default, the two band laws
+#: it replaced (assist.adaptive_pid) and eq. 12 as printed.
+LAWS = {"default": AdaptivePidSettings(), "clock_band": CLOCK_BAND, "progress_band": PROGRESS_BAND,
+        "printed": AdaptivePidSettings(coupling="gains")}
+
 #: Where each patient's assisted trials sit in the demo's order of reproductions (see experiment).
 _PATIENT_TRIAL = {"patient-1": 1, "patient-2": 3}
 
@@ -160,25 +168,36 @@ def seed_sweep(task_name: str, adaptive: AdaptivePidSettings, n_seeds: int, full
     for person, k in _PATIENT_TRIAL.items():
         first = plan[0] * 1000 + 500 + k
         for seed in range(first, first + n_seeds):
-            shares = []
-            for settings, controller in ((adaptive, "adaptive"), (fixed, "fixed")):
+            pair = []
+            for settings, controller in ((adaptive, DEFAULT_CONTROLLER), (fixed, FIXED_GAIN_CONTROLLER)):
                 rec, perf = run_trial(task, prepared, person, seed, True, settings)
-                e = _entry(rec, perf, profile, person, True, controller, None)
-                shares.append(e["patient_share"] if e["completed"] else None)
-            gain = None if None in shares else shares[0] - shares[1]
-            gains.setdefault(person, []).append({"seed": seed, "adaptive": shares[0], "fixed": shares[1],
-                                                 "gain": gain})  # fmt: skip
+                pair.append(_entry(rec, perf, profile, person, True, controller, None))
+            # the report's own comparison (rehab.report.fixed_gain_comparison) on this seed
+            claims = fixed_gain_comparison([person], {person: pair[0]}, {person: pair[1]})
+            share = claims["adaptive_leaves_patient_larger_share_than_fixed"]["by_patient"][person]
+            inside = claims["adaptive_assists_less_inside_band_than_fixed"]["by_patient"][person]
+            both = share["both_complete"]
+            gains.setdefault(person, []).append({
+                "seed": seed, "adaptive": pair[0]["patient_share"] if pair[0]["completed"] else None,
+                "fixed": pair[1]["patient_share"] if pair[1]["completed"] else None,
+                "gain": share["gain"] if both else None, "inside_ratio": inside["ratio"] if both else None,
+                "holds": bool(share["holds"] and inside["holds"]),
+                "max_assist_step_n": pair[0]["max_assist_step_n"]})
     return {"task": task_name, "components": int(model.n_components_), "gains": gains}
 
 
 def _print_sweep(result: dict) -> None:
-    print(f"\n== {result['task']}: K={result['components']}, share gain adaptive - fixed per seed")
+    print(f"\n== {result['task']}: K={result['components']}, per seed: share gain adaptive - fixed "
+          f"/ adaptive:fixed assist inside the band")  # fmt: skip
     for person, rows in result["gains"].items():
         done = [r["gain"] for r in rows if r["gain"] is not None]
+        ratios = [r["inside_ratio"] for r in rows if r["inside_ratio"] is not None]
         cells = " ".join("  n/c " if r["gain"] is None else f"{r['gain']:+.3f}" for r in rows)
+        ratio_cells = " ".join("  -   " if r["inside_ratio"] is None else f"{r['inside_ratio']:6.3f}" for r in rows)
         summary = (f"min {min(done):+.3f} median {float(np.median(done)):+.3f} max {max(done):+.3f}, "
-                   f">= 0.05 on {sum(g >= 0.05 for g in done)}") if done else "none completed"  # fmt: skip
-        print(f"  {person}: {cells}\n    {len(done)}/{len(rows)} both completed; {summary}")
+                   f">= 0.05 on {sum(g >= 0.05 for g in done)}; inside ratio max {max(ratios, default=float('nan')):.3f}; "
+                   f"both criteria on {sum(r['holds'] for r in rows)}") if done else "none completed"  # fmt: skip
+        print(f"  {person}: {cells}\n    inside: {ratio_cells}\n    {len(done)}/{len(rows)} both completed; {summary}")
 
 
 def _overrides(pairs: list[str]) -> dict:
@@ -215,8 +234,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--full", action="store_true", help="the full demo's plan (slower)")
     parser.add_argument("--components", type=int, default=None, help="fit at this K (default: held-out choice)")
     parser.add_argument("--seeds", type=int, default=0, help="share gains of each patient over this many seeds")
+    parser.add_argument("--law", choices=sorted(LAWS), default="default",
+                        help="the settings the overrides apply to (default: the service's default law)")
     args = parser.parse_intermixed_args(argv)
-    settings = replace(AdaptivePidSettings(), **_overrides(args.overrides))
+    settings = replace(LAWS[args.law], **_overrides(args.overrides))
     if args.seeds > 0:
         _print_sweep(seed_sweep(args.task, settings, args.seeds, args.full, args.components))
     else:

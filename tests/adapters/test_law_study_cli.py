@@ -24,3 +24,15 @@ def test_options_and_overrides_may_come_in_any_order(monkeypatch):
     law_study.main(["door", "lag_tolerance_s=0.5"])
     task, settings, full, components = seen["experiment"]
     assert (task, settings.lag_tolerance_s, full, components) == ("door", 0.5, False, None)
+
+
+def test_law_names_the_settings_the_overrides_apply_to(monkeypatch):
+    from assist.adaptive_pid import CLOCK_BAND, AdaptivePidSettings
+
+    seen = {}
+    monkeypatch.setattr(law_study, "experiment", lambda *a: seen.setdefault("experiment", a) and {})
+    monkeypatch.setattr(law_study, "_print", lambda result: None)
+    law_study.main(["cake", "--law", "clock_band", "recentre_per_s=1.0"])
+    assert seen.pop("experiment")[1] == AdaptivePidSettings(**{**CLOCK_BAND.__dict__, "recentre_per_s": 1.0})
+    law_study.main(["cake"])
+    assert seen.pop("experiment")[1] == AdaptivePidSettings()
