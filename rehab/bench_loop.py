@@ -1,7 +1,7 @@
 """``rehab bench loop``: the state→command round trip over Zenoh beside a plain-socket floor.
 
     rehab bench loop [--seconds 20] [--pairs 1,2,4] [--stream-rate-hz 250,1000] [--bus tls,tcp]
-                     [--link router,p2p]
+                     [--link router,p2p] [--floor socket,zenoh] [--nice -10]
 
 For each stream rate (250: the default multi-rate loop, 4 samples a message; 1000: the
 per-sample round trip) and each pair count N, runs with the same process layout:
@@ -21,6 +21,15 @@ per-sample round trip) and each pair count N, runs with the same process layout:
 * **socket** — the floor: a relay process (the router's place), N "device" processes sending a
   state-sized frame every 1 ms on absolute deadlines over loopback TCP, N "echo" processes
   answering each with a command-sized frame naming it.
+* **zenoh floor** (``--floor zenoh``): the same layout on the same secure bus and path (the
+  gateway's and the assist's certificates, keys and QoS, through the router or on the direct
+  link), a 1 kHz deadline loop publishing state-sized messages at the stream rate and an
+  ``indirect=False`` callback answering each — no project code in between: what zenoh-python
+  itself costs per pair here. ``system_vs_zenoh_floor`` gives the system over it, so a CPU
+  target can be read against what the transport alone leaves.
+
+Every measured process starts at ``--nice`` (default the clinic units' ``Nice=-10``, where the
+user may raise priorities; ``host.nice`` says what was granted).
 
 Both measure over ``--seconds`` after a warm-up. Printed as JSON: p50/p99/p99.9 of the round
 trip (µs, over answered messages, also in stream periods), the share answered within 1 ms and
@@ -69,6 +78,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="paths of state and command to compare: router (through it), p2p (the "
                              "gateway's own listener, --assist-listen/--gateway-connect; tls only); "
                              "default router")
+    parser.add_argument("--floor", default="socket",
+                        help="floors measured beside the system, comma-separated: socket (plain TCP "
+                             "frames through a relay), zenoh (the same processes and message sizes "
+                             "on the same bus, tls through the router, but no project code: what "
+                             "zenoh-python itself costs per pair); default socket")
     parser.add_argument("--warmup-s", type=float, default=2.0, help="warm-up before each window (default 2)")
     parser.add_argument("--nice", type=int, default=DEVICE_PATH_NICE, metavar="N",
                         help="niceness of every process measured (router, gateways, assists; relay, "
@@ -77,7 +91,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keep-logs", action="store_true", help="keep the run directory and print its path")
     # Internal: the roles the orchestrator starts as processes.
     hidden = argparse.SUPPRESS
-    parser.add_argument("--role", choices=("gateway", "relay", "device", "echo"), default=None, help=hidden)
+    parser.add_argument("--role", choices=("gateway", "relay", "device", "echo", "zdevice", "zecho"),
+                        default=None, help=hidden)
     parser.add_argument("--device-id", default="bench-1", help=hidden)
     parser.add_argument("--connect", default=None, help=hidden)
     parser.add_argument("--out", default=None, help=hidden)
@@ -368,6 +383,146 @@ def _run_device(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- roles: the zenoh floor -------------------------------------------------------------------
+# The gateway's and the assist's places on the real bus (their certificates, keys, QoS and
+# message sizes), with nothing of the project's between receiving and sending: the CPU and the
+# round trip zenoh-python itself costs per pair at this stream rate.
+def _floor_settings(args: argparse.Namespace):
+    """The settings a service would have on ``--connect`` with its REHAB_TLS_* identity."""
+    from wire.network import NetworkSettings, add_network_arguments
+
+    parser = argparse.ArgumentParser()
+    add_network_arguments(parser)
+    return NetworkSettings.from_args(parser.parse_args(["--connect", args.connect])).require_secure()
+
+
+def _run_zecho(args: argparse.Namespace) -> int:
+    """The assist's place: answer every state message with a command-sized message naming its
+    last sample (read from the message's first bytes, as the frame's seq is)."""
+    import signal
+
+    import zenoh
+
+    from wire import qos
+    from wire.keys import Keys
+
+    _, command_size = _sizes(_samples(args))
+    keys = Keys(device_id=args.device_id)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    from contextlib import nullcontext
+
+    from wire.network import assist_link_settings
+
+    settings = _floor_settings(args)
+    # p2p: state and commands on the gateway's listener, as `rehab assist --gateway-connect` has them
+    link = assist_link_settings(settings, (args.link_endpoint,)) if args.link_endpoint else None
+    with settings.open_session() as session, (nullcontext() if link is None else link[0].open_session(link[1])) as linked:
+        on = linked if linked is not None else session
+        pub = qos.declare_publisher(on, keys.command, "command")
+        pad = b"\0" * (command_size - _FRAME.size)
+
+        def on_state(sample) -> None:
+            payload = sample.payload.to_bytes()
+            _, seq = _FRAME.unpack_from(payload)
+            pub.put(_FRAME.pack(command_size, seq) + pad)
+
+        sub = on.declare_subscriber(keys.state, zenoh.handlers.Callback(on_state, indirect=False))
+        token = session.liveliness().declare_token(keys.alive("assist", args.device_id))
+        stop.wait(args.warmup_s + args.seconds + 120)
+        token.undeclare()
+        sub.undeclare()
+    return 0
+
+
+def _run_zdevice(args: argparse.Namespace) -> int:
+    """The gateway's place: a 1 kHz loop on absolute deadlines that publishes a state-sized
+    message every stream period (1: every sample), answers timed on zenoh's network thread."""
+    import zenoh
+
+    from wire import qos
+    from wire.keys import Keys
+
+    state_size, _ = _sizes(_samples(args))
+    keys = Keys(device_id=args.device_id)
+    from wire.network import gateway_link_settings
+
+    rt = RoundTrips(int((args.warmup_s + args.seconds + 90) * RATE_HZ))
+    settings, extra = _floor_settings(args), {}
+    if args.link_endpoint:  # p2p: listening for the echo, as `rehab gateway --assist-listen` does
+        settings, extra = gateway_link_settings(settings, (args.link_endpoint,), args.device_id)
+    with settings.open_session(extra) as session:
+        pub = qos.declare_publisher(session, keys.state, "state")
+
+        def on_command(sample) -> None:
+            rt.answered(_FRAME.unpack_from(sample.payload.to_bytes())[1])
+
+        sub = session.declare_subscriber(keys.command, zenoh.handlers.Callback(on_command, indirect=False))
+        settle_heap("bench zenoh floor started")
+        pad = b"\0" * (state_size - _FRAME.size)
+        seq = [0]
+        done = threading.Event()
+
+        def measure():
+            wait_until(lambda: rt.ans_ns.any(), 60, "the zenoh echo's first answer", poll_s=0.02)
+            _window(Path(args.out), lambda: seq[0], args.warmup_s, args.seconds, rt)
+            done.set()
+
+        threading.Thread(target=measure, daemon=True).start()
+        period = 1.0 / RATE_HZ
+        per_message = _samples(args)
+        next_s, cycle = time.perf_counter(), 0
+        deadline = time.monotonic() + args.warmup_s + args.seconds + 90
+        while not done.is_set() and time.monotonic() < deadline:
+            wait = next_s - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+            next_s += period  # the device's loop runs every 1 ms whatever the stream rate
+            cycle += 1
+            seq[0] = cycle
+            if cycle % per_message == 0:
+                rt.published(cycle)
+                pub.put(_FRAME.pack(state_size, cycle) + pad)
+        sub.undeclare()
+    return 0
+
+
+def _zenoh_floor_run(run_dir: Path, n: int, args: argparse.Namespace, rate: float, link: str = "router") -> dict:
+    """N floor pairs (zdevice + zecho) on the clinic's secure bus, through one router or (p2p)
+    on each zdevice's own listener."""
+    from rehab.run_credentials import RunCredentials
+    from wire.keys import Keys
+
+    here = run_dir / f"zenoh-floor-{link}-{rate:g}-{n}"
+    devices = [f"bench-{i}" for i in range(1, n + 1)]
+    port = free_port()
+    creds = RunCredentials(here / "pki", devices)
+    group = ProcessGroup(here, credentials=creds)
+    ep = creds.endpoint(port)
+    common = ["--seconds", str(args.seconds), "--warmup-s", str(args.warmup_s), "--stream-rate-hz", f"{rate:g}",
+              "--connect", ep]  # fmt: skip
+    try:
+        router = group.start("router", "router", "--listen", ep, *creds.router_args(), nice=args.nice)
+        wait_until(lambda: port_open(port), 30, "the router", check=group.check)
+        link_ep = {d: ["--link-endpoint", f"tls/127.0.0.1:{free_port()}"] if link == "p2p" else [] for d in devices}
+        echoes = [group.start(f"zecho-{i}", "bench", "loop", "--role", "zecho", "--device-id", d, *common,
+                              *link_ep[d], env=creds.env(f"assist-{d}"), nice=args.nice)
+                  for i, d in enumerate(devices, 1)]  # fmt: skip
+        with creds.settings("api", ep).open_session() as watching:
+            for d in devices:
+                token = Keys(device_id=d).alive("assist", d)
+                wait_until(lambda: any(r.ok is not None for r in watching.liveliness().get(token, timeout=1.0)),
+                           60, f"the zenoh echo of {d}", poll_s=0.1, check=group.check)  # fmt: skip
+        outs = [here / f"{d}.json" for d in devices]
+        for d, o in zip(devices, outs):
+            group.start(f"zdevice-{d}", "bench", "loop", "--role", "zdevice", "--device-id", d, "--out", str(o),
+                        *common, *link_ep[d], env=creds.env(f"gateway-{d}"), nice=args.nice)  # fmt: skip
+        m = _measure(group, {"router": [router], "zecho": echoes}, outs, args.seconds + 60, "zdevice")
+        return _summary(m, "zdevice", {"zecho": "per_pair", "router": "shared"}, rate)
+    finally:
+        group.stop_all(timeout_s=5.0)
+
+
 # -- orchestration ----------------------------------------------------------------------------
 def _model_server(session, signing_key=None):
     """Serve one door model (current + version) the way the learner does, signed with
@@ -572,6 +727,9 @@ def _orchestrate(args: argparse.Namespace) -> int:
         rates = [float(r) for r in str(args.stream_rate_hz).split(",") if r.strip()]
         buses = [b.strip() for b in str(args.bus).split(",") if b.strip()]
         links = [k.strip() for k in str(args.link).split(",") if k.strip()]
+        floors = [f.strip() for f in str(args.floor).split(",") if f.strip()]
+        if not floors or any(f not in ("socket", "zenoh") for f in floors):
+            raise ValueError
         if not buses or any(b not in ("tls", "tcp") for b in buses):
             raise ValueError
         if not links or any(k not in ("router", "p2p") for k in links) or ("p2p" in links and "tls" not in buses):
@@ -583,7 +741,8 @@ def _orchestrate(args: argparse.Namespace) -> int:
         print(f"rehab bench loop: --pairs {args.pairs!r} must be integers in 1..16, --seconds in "
               f"[1, 600] (got {args.seconds}), --stream-rate-hz divisors of 1000 "
               f"(got {args.stream_rate_hz!r}), --bus a list of tls,tcp (got {args.bus!r}), --link a list of "
-              f"router,p2p, p2p with tls only (got {args.link!r})", file=sys.stderr)  # fmt: skip
+              f"router,p2p, p2p with tls only (got {args.link!r}), --floor a list of socket,zenoh "
+              f"(got {args.floor!r})", file=sys.stderr)  # fmt: skip
         return 2
     run_dir = Path(tempfile.mkdtemp(prefix="rehab-bench-loop-"))
     report = {"benchmark": "state->command round trip, 1 kHz device loop, measured at the gateway",
@@ -598,9 +757,17 @@ def _orchestrate(args: argparse.Namespace) -> int:
                 variants = [(bus, link) for link in links for bus in buses if link == "router" or bus == "tls"]
                 z = {(bus if link == "router" else f"{bus}-{link}"): _zenoh_run(run_dir, n, args, rate, bus, link)
                      for bus, link in variants}  # fmt: skip
-                s = _socket_run(run_dir, n, args, rate)
-                entry = {"stream_rate_hz": rate, "pairs": n, "zenoh": z, "socket": s,
-                         "zenoh_vs_socket": {name: _ratios(z[name], s) for name in z}}
+                entry = {"stream_rate_hz": rate, "pairs": n, "zenoh": z}
+                if "socket" in floors:
+                    s = entry["socket"] = _socket_run(run_dir, n, args, rate)
+                    entry["zenoh_vs_socket"] = {name: _ratios(z[name], s) for name in z}
+                if "zenoh" in floors:
+                    # what zenoh-python alone costs on the same secure bus and path ("tls": through
+                    # the router, "tls-p2p": the direct link), and the system over it
+                    floor = entry["zenoh_floor"] = {
+                        ("tls" if link == "router" else "tls-p2p"): _zenoh_floor_run(run_dir, n, args, rate, link)
+                        for link in links}  # fmt: skip
+                    entry["system_vs_zenoh_floor"] = {name: _ratios(z[name], floor[name]) for name in z if name in floor}
                 if "tls" in z and "tcp" in z:
                     entry["tls_vs_tcp"] = _ratios(z["tls"], z["tcp"])
                 if "tls" in z and "tls-p2p" in z:
@@ -621,7 +788,8 @@ def _orchestrate(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``rehab bench loop`` (and of its internal roles)."""
-    roles = {"gateway": _run_gateway, "relay": _run_relay, "device": _run_device, "echo": _run_echo}
+    roles = {"gateway": _run_gateway, "relay": _run_relay, "device": _run_device, "echo": _run_echo,
+             "zdevice": _run_zdevice, "zecho": _run_zecho}
     if args.role is not None:
         return roles[args.role](args)
     return _orchestrate(args)
