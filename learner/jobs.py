@@ -67,7 +67,7 @@ class TrainingJobs:
         self.store, self.registry, self.promote, self.stopping = store, registry, promote, stopping
         self.commit = threading.Lock()  # held while a version is written; the service's close takes it
         self._jobs: dict[str, TrainingJob] = {}
-        self._worker = Worker("learner-train", threads=1, max_queued=MAX_QUEUED, daemon=True)
+        self._worker = Worker("learner-train", threads=1, max_queued=MAX_QUEUED)
 
     @property
     def count(self) -> int:

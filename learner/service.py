@@ -9,8 +9,9 @@ the other services only through Zenoh — never a shared filesystem.
 
 Work off zenoh's callback threads runs on two bounded workers (``learner.workers``), never a
 thread per event: storing and catching up trials (a few threads: a repair may wait on the
-gateway for seconds) and training (one daemon thread: a fit takes the CPU). A stop (SIGTERM)
-does not wait for a fit, and lets a version being written finish (``learner.jobs``).
+gateway for seconds) and training (one thread: a fit takes the CPU). A stop (SIGTERM) lets a
+trial being stored finish (bounded), does not wait for a fit, and lets a version being written
+finish (``learner.jobs``).
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ class LearnerService:
             log.warning("removed %s: a model package whose metadata was never written (a learner "
                         "killed while adding it; never listed)", path)
         self.counters = {"state": DecodeCounters(), "session": DecodeCounters(), "control": DecodeCounters()}
+        self.repair_timeout_s = repair_timeout_s
         self._stop = threading.Event()
         self._storing = Worker("learner-store", threads=4, max_queued=STORING_QUEUE)
         device_records = DeviceRecords(session, keys, repair_timeout_s)
@@ -138,7 +140,11 @@ class LearnerService:
         if self._stop.is_set():
             return  # closed already
         self._stop.set()
-        self._storing.shutdown()
+        # A trial being stored is let finish (a repair waits on the gateway at most the repair
+        # timeout); one cut short leaves no file (atomic writes) and the gateway's record, which
+        # the next start catches up from.
+        if not self._storing.shutdown(wait_s=self.repair_timeout_s + 2.0):
+            log.warning("a trial was still being stored %.0f s after the stop", self.repair_timeout_s + 2.0)
         self.jobs.shutdown()
         if not self.jobs.commit.acquire(timeout=commit_wait_s):
             log.warning("a model version was still being written %.0f s after the stop", commit_wait_s)

@@ -43,11 +43,19 @@ def test_a_shutdown_drops_the_queued_calls_and_refuses_new_ones():
     worker = Worker("test", threads=1, max_queued=4)
     assert worker.submit(block) and running.wait(10)
     assert worker.submit(ran.append, 1)
-    worker.shutdown()
-    release.set()
+    assert not worker.shutdown(wait_s=0.05)  # the call under way is still running
     assert not worker.submit(ran.append, 2)
-    worker._threads[0].join(10)
-    assert not worker._threads[0].is_alive() and ran == []
+    release.set()
+    assert worker.shutdown(wait_s=10)  # it finished, and the queued one was dropped
+    assert ran == []
+
+
+def test_its_threads_never_hold_the_interpreter_at_exit():
+    worker = Worker("test", threads=2, max_queued=1)
+    try:
+        assert all(thread.daemon for thread in worker._threads)
+    finally:
+        worker.shutdown()
 
 
 def test_a_crashing_call_does_not_end_the_worker():
