@@ -54,6 +54,7 @@ GROUPS: dict[str, tuple[str, tuple[Job, ...]]] = {
             Job("model", "learner.bench", "GMR predict/fit timings beside the gmr package."),
             Job("loop", "rehab.bench_loop", "State->command round trip over Zenoh beside a plain socket."),
             Job("gateway", "rehab.bench_gateway", "The gateway's own 1 kHz loop: CPU per cycle and by stage, beside a bare loop."),
+            Job("idle", "rehab.bench_idle", "An idle device's processes at two idle stream rates (CPU in cores)."),
         ),
     ),
 }
