@@ -114,6 +114,8 @@ class SessionService:
         self._closing = threading.Event()
         bus.on_trial_ended(self.on_trial_ended)
         on_job_ended = getattr(bus, "on_job_ended", None)  # optional (see clinic.bus)
+        self._told_job_ends = on_job_ended is not None
+        self._early_ends: dict[str, busmod.JobStatus] = {}  # told before train() stored the row
         if on_job_ended is not None:
             on_job_ended(self.on_job_ended)
         on_learner_online = getattr(bus, "on_learner_online", None)  # optional (see clinic.bus)
@@ -537,38 +539,57 @@ class SessionService:
             raise bus_error(exc) from None
         with self.db.transaction() as conn:
             JobRepo(conn).add(job_id, session_id, picked, promote, self.clock())
-            return JobRepo(conn).get(job_id)
+            added = JobRepo(conn).get(job_id)
+        if self._told_job_ends:  # after the row exists, on the worker that applies ends: see there
+            self._events.submit(self._apply_early_end, job_id)
+        return added
 
     def job(self, job_id: str) -> dict:
         return self.reconcile_job(job_id)
 
     def on_job_ended(self, status: busmod.JobStatus) -> None:
         """Bus callback (any thread): a job ended; apply it to its session without a client poll."""
-        self._events.submit(self._reconcile_quietly, status.job_id)
+        self._events.submit(self._reconcile_quietly, status.job_id, status)
 
-    def _reconcile_quietly(self, job_id: str) -> None:
+    def _reconcile_quietly(self, job_id: str, told: busmod.JobStatus | None = None) -> None:
         try:
-            self.reconcile_job(job_id)
+            self.reconcile_job(job_id, told)
         except NotFound:
-            pass  # a job this database never stored (another API instance started it)
+            # a job this database never stored (another API instance started it), or one whose end
+            # was told before train() stored its row: kept for _apply_early_end
+            if told is not None:
+                self._early_ends[job_id] = told
+                while len(self._early_ends) > 64:
+                    self._early_ends.pop(next(iter(self._early_ends)))
         except Exception:  # noqa: BLE001 - the worker must survive; the next read retries
             log.exception("applying the end of job %s failed", job_id)
 
-    def reconcile_job(self, job_id: str) -> dict:
-        """Poll the learner for an unfinished job; apply its end to the session once."""
+    def _apply_early_end(self, job_id: str) -> None:
+        """A job that ended at once (e.g. refused by the fit) may be told before train() stored
+        its row; both run on the one events worker, so this, queued after the row, applies it."""
+        told = self._early_ends.pop(job_id, None)
+        if told is not None:
+            self._reconcile_quietly(job_id, told)
+
+    def reconcile_job(self, job_id: str, told: busmod.JobStatus | None = None) -> dict:
+        """Apply an unfinished job's end to its session once: the end ``told`` by the bus, else
+        the learner's answer now."""
         with self.db.connect() as conn:
             job = JobRepo(conn).get(job_id)
         if job is None:
             raise NotFound(f"job {job_id!r} does not exist")
         if job["state"] in ("succeeded", "failed"):
             return job
-        try:
-            status = self.bus.job_status(job_id)
-        except busmod.UnknownModel as exc:
-            status = busmod.JobStatus(job_id, "failed", 1.0, error=f"learner lost the job: {exc.reason}")
-        except busmod.BusError as exc:
-            log.warning("job %s: learner not answering: %s", job_id, exc)
-            return job
+        if told is not None and told.state in ("succeeded", "failed"):
+            status = told
+        else:
+            try:
+                status = self.bus.job_status(job_id)
+            except busmod.UnknownModel as exc:
+                status = busmod.JobStatus(job_id, "failed", 1.0, error=f"learner lost the job: {exc.reason}")
+            except busmod.BusError as exc:
+                log.warning("job %s: learner not answering: %s", job_id, exc)
+                return job
         with self.db.transaction() as conn:
             job = JobRepo(conn).get(job_id)
             if job["state"] in ("succeeded", "failed"):

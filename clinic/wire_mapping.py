@@ -2,21 +2,24 @@
 
 :class:`clinic.zenoh_bus.ZenohBus` does the I/O and calls these; they are what decides how a
 gateway end reason becomes an outcome, how the task metrics and the assist's per-trial summary
-become one flat metrics dict, and how the learner's registry and job dicts become
+become one flat metrics dict, and how the learner's registry and job dicts (and its JobEvent) become
 :class:`~clinic.bus.ModelVersion` / :class:`~clinic.bus.JobStatus`.
 """
 
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from clinic import bus as busmod
 from wire.tasks import CONTROLLERS  # the assist's control laws a trial can ask for
 
+if TYPE_CHECKING:
+    from wire.service_messages import JobEvent
+
 __all__ = [
     "CONTROLLERS", "outcome_of", "start_trial_params", "merge_metrics", "device_state",
-    "model_version", "job_status", "learner_uid", "bus_error_of",
+    "model_version", "job_status", "job_ended", "learner_uid", "bus_error_of",
 ]
 
 _OUTCOMES = {"success": "finished", "timeout": "finished", "stopped": "stopped"}
@@ -123,6 +126,15 @@ def job_status(job: dict[str, Any]) -> busmod.JobStatus:
         job_id=str(job["job_id"]), state=state, progress=float(job.get("progress") or 0.0),
         model_version=version.get("version_id") if state == "succeeded" else None,
         error=(message or "training failed") if state == "failed" else None, message=message)
+
+
+def job_ended(event: JobEvent) -> busmod.JobStatus:
+    """The learner's JobEvent (a job ended) as the JobStatus its ``job`` op would answer."""
+    succeeded = event.state == "succeeded"
+    return busmod.JobStatus(job_id=event.job_id, state="succeeded" if succeeded else "failed", progress=1.0,
+                            model_version=event.version_id if succeeded else None,
+                            error=None if succeeded else (event.error or "training failed"),
+                            message="" if succeeded else event.error)
 
 
 def learner_uid(device_id: str, device_trial_id: int, started_ns: int) -> str:

@@ -6,10 +6,13 @@ What it declares on the session (``{p}`` = prefix):
 * subscribers ``{p}/device/*/status`` (DeviceStatus), ``{p}/device/*/fault`` (FaultEvent:
   watchdog / device faults between two statuses), ``{p}/device/*/session`` (SessionEvent),
   ``{p}/assist/*/status`` (the assist's counters: which model it holds per task),
-  ``{p}/assist/*/status/performance`` (its per-trial TrialSummary) and ``{p}/learner/recordings``
+  ``{p}/assist/*/status/performance`` (its per-trial TrialSummary), ``{p}/learner/recordings``
   (RecordingEvent: a trial's recording stored or refused — a demonstration's end waits for it
   instead of polling the learner, and asks the learner only every ``recording_retry_s`` in case
-  the event was missed, e.g. published while this service was down);
+  the event was missed, e.g. published while this service was down) and ``{p}/learner/jobs``
+  (JobEvent: a training job ended — its session leaves ``training`` on it; the learner's
+  ``job`` op is asked only every ``job_retry_s`` and when a learner comes online, for an event
+  missed);
 * per telemetry stream, a subscriber on ``{p}/device/{dev}/state`` (undeclared when it closes).
 
 Commands are ``wire.rpc.call`` requests to ``{p}/device/{dev}/control`` and
@@ -54,12 +57,12 @@ class ZenohBus:
 
     def __init__(self, session, keys_prefix: str = "rehab", *, timeout_s: float = 5.0,
                  summary_wait_s: float = 1.5, recording_timeout_s: float = 12.0,
-                 recording_retry_s: float = 1.0, job_poll_s: float = 0.5,
+                 recording_retry_s: float = 1.0, job_retry_s: float = 5.0,
                  owns_session: bool = False) -> None:  # fmt: skip
         self.session, self.keys = session, Keys(keys_prefix)
         self._owns_session = owns_session
         self.counters = {name: DecodeCounters() for name in ("status", "fault", "session", "assist", "state",
-                                                             "recording")}  # fmt: skip
+                                                             "recording", "job")}  # fmt: skip
         self.devices = DeviceDirectory(session, self.keys, timeout_s=timeout_s,
                                        status_counters=self.counters["status"],
                                        fault_counters=self.counters["fault"],
@@ -69,8 +72,9 @@ class ZenohBus:
                                       assist_counters=self.counters["assist"])  # fmt: skip
         self.learner = LearnerClient(session, self.keys, self.devices, self.trials, timeout_s=timeout_s,
                                      recording_timeout_s=recording_timeout_s,
-                                     recording_retry_s=recording_retry_s, job_poll_s=job_poll_s,
-                                     recording_counters=self.counters["recording"])  # fmt: skip
+                                     recording_retry_s=recording_retry_s, job_retry_s=job_retry_s,
+                                     recording_counters=self.counters["recording"],
+                                     job_counters=self.counters["job"])  # fmt: skip
         self.telemetry_bridge = TelemetryBridge(session, self.keys, self.devices.device_status,
                                                 self.counters["state"])
         self.devices.on_gateway_gone(self.telemetry_bridge.end_streams)
@@ -84,6 +88,7 @@ class ZenohBus:
             session.declare_subscriber(f"{p}/assist/*/status", self.trials.on_assist_status),
             session.declare_subscriber(self.keys.all_trial_summaries, self.trials.on_summary),
             session.declare_subscriber(self.keys.learner_recordings, self.learner.on_recording),
+            session.declare_subscriber(self.keys.learner_jobs, self.learner.on_job),
         ]
         self.devices.prime_liveliness(f"{p}/alive/**", 1.0)
 

@@ -1,5 +1,6 @@
 """The learner client of :class:`clinic.zenoh_bus.ZenohBus`: recordings (the learner's
-RecordingEvents, and the fallback question), training jobs, model versions, a trial's samples."""
+RecordingEvents, and the fallback question), training jobs (its JobEvents, and the fallback
+question), model versions, a trial's samples."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from clinic import wire_mapping as wm
 from clinic.zenoh_devices import DeviceDirectory
 from clinic.zenoh_trials import TrialCorrelator
 from wire.keys import Keys
-from wire.messages import DecodeCounters, RecordingEvent
+from wire.messages import DecodeCounters, JobEvent, RecordingEvent
 from wire.rpc import PeerUnavailable, RemoteError, call
 
 log = logging.getLogger("clinic.zenoh_bus")
@@ -23,33 +24,43 @@ __all__ = ["LearnerClient"]
 
 class LearnerClient:
     """The learner: recordings (its RecordingEvents, the fallback question), training jobs
-    (watched on a thread of their own until they end), model versions and a trial's samples.
+    (its JobEvents, handed on from a thread of their own; the fallback question), model
+    versions and a trial's samples.
 
-    Fed by the bus's subscriber on ``{p}/learner/recordings`` (:meth:`on_recording`); asks the
+    Fed by the bus's subscribers on ``{p}/learner/recordings`` (:meth:`on_recording`) and
+    ``{p}/learner/jobs`` (:meth:`on_job`); asks the
     learner's control queryable; knows which learner is online from ``devices`` and a trial's
     device number and start from ``trials``.
     """
 
     def __init__(self, session, keys: Keys, devices: DeviceDirectory, trials: TrialCorrelator, *,
                  timeout_s: float, recording_timeout_s: float, recording_retry_s: float,
-                 job_poll_s: float, recording_counters: DecodeCounters) -> None:  # fmt: skip
+                 job_retry_s: float, recording_counters: DecodeCounters,
+                 job_counters: DecodeCounters) -> None:  # fmt: skip
         self.session, self.keys, self.devices, self.trials = session, keys, devices, trials
         self.timeout_s, self.recording_timeout_s = timeout_s, recording_timeout_s
-        self.recording_retry_s, self.job_poll_s = recording_retry_s, job_poll_s
-        self.recording_counters = recording_counters
+        self.recording_retry_s, self.job_retry_s = recording_retry_s, job_retry_s
+        self.recording_counters, self.job_counters = recording_counters, job_counters
         self._lock = threading.RLock()
         self._recording_arrived = threading.Condition(self._lock)
         self._recording_events: OrderedDict[str, RecordingEvent] = OrderedDict()  # by trial uid
         self._trial_of_uid: dict[str, str] = {}  # the learner's recording id -> clinic trial id
         self._stored_callbacks: list = []  # (RecordingStored) -> None, when the learner says so
         self._job_callbacks: list[busmod.JobEndedCallback] = []
-        self._watched_jobs: set[str] = set()
+        self._watched_jobs: set[str] = set()  # started through this bus, end not yet handed on
+        self._ended_jobs: OrderedDict[str, busmod.JobStatus] = OrderedDict()  # told, by job id
+        self._due_jobs: list[busmod.JobStatus] = []  # ends for the callbacks (on the job thread)
+        self._ask_jobs = False  # a learner came (back) online: ask once about every watched job
+        self._jobs_changed = threading.Condition(self._lock)
         self._stop = threading.Event()
+        devices.on_learner_online(self._learner_online)
         self._job_thread = threading.Thread(target=self._watch_jobs, name="zenoh-bus-jobs", daemon=True)
         self._job_thread.start()
 
     def close(self) -> None:
-        self._stop.set()
+        with self._lock:
+            self._stop.set()
+            self._jobs_changed.notify_all()
 
     def _online(self) -> bool:
         return self.devices.learners_online()
@@ -192,23 +203,69 @@ class LearnerClient:
                                       "device_id": request.device_id, "session_id": request.session_id,
                                       "therapist_id": request.therapist_id, "promote": False},
                             unknown=busmod.Refused)
+        job_id = str(job["job_id"])
         with self._lock:
-            self._watched_jobs.add(str(job["job_id"]))
-        return str(job["job_id"])
+            told = self._ended_jobs.get(job_id)  # a job that failed at once may be told first
+            if told is not None:
+                self._due_jobs.append(told)
+                self._jobs_changed.notify_all()
+            else:
+                self._watched_jobs.add(job_id)
+        return job_id
 
     def job_status(self, job_id: str) -> busmod.JobStatus:
         return wm.job_status(self._ask("job", {"job_id": job_id}))
 
     def on_job_ended(self, callback: busmod.JobEndedCallback) -> None:
-        """Called (from the bus's thread) when a job started through this bus ends."""
+        """Called (from the bus's job thread) once when a job started through this bus ends."""
         with self._lock:
             self._job_callbacks.append(callback)
 
+    def on_job(self, sample) -> None:
+        """The learner's JobEvent on ``{p}/learner/jobs`` (a zenoh thread): a job ended."""
+        event = self.job_counters.try_decode(sample.payload.to_bytes(), JobEvent)
+        if event is None:
+            return
+        status = wm.job_ended(event)
+        with self._lock:
+            self._ended_jobs[event.job_id] = status
+            self._ended_jobs.move_to_end(event.job_id)
+            while len(self._ended_jobs) > 512:
+                self._ended_jobs.popitem(last=False)
+            if event.job_id in self._watched_jobs:
+                self._watched_jobs.discard(event.job_id)
+                self._due_jobs.append(status)
+                self._jobs_changed.notify_all()
+
+    def _learner_online(self) -> None:
+        """A learner came online: one question about each watched job (its end may have been
+        published while we were not listening; a restarted learner no longer knows the job)."""
+        with self._lock:
+            if self._watched_jobs:
+                self._ask_jobs = True
+                self._jobs_changed.notify_all()
+
     def _watch_jobs(self) -> None:
-        while not self._stop.wait(self.job_poll_s):
+        """Hands each job's end to the callbacks: told by the learner's JobEvent. The slow
+        question every ``job_retry_s`` (5 s) is only the fallback for an event missed (published
+        while this service was not subscribed, or lost with a learner's session); the learner
+        coming online asks at once."""
+        ask_at = time.monotonic() + self.job_retry_s
+        while True:
             with self._lock:
-                jobs, callbacks = list(self._watched_jobs), list(self._job_callbacks)
-            for job_id in jobs:
+                while (not self._stop.is_set() and not self._due_jobs and not self._ask_jobs
+                       and time.monotonic() < ask_at):
+                    self._jobs_changed.wait(max(0.0, ask_at - time.monotonic()))
+                if self._stop.is_set():
+                    return
+                due, self._due_jobs = self._due_jobs, []
+                ask = self._ask_jobs or time.monotonic() >= ask_at
+                self._ask_jobs = False
+                asked = list(self._watched_jobs) if ask else []
+                callbacks = list(self._job_callbacks)
+            if ask:
+                ask_at = time.monotonic() + self.job_retry_s
+            for job_id in asked:
                 try:
                     status = self.job_status(job_id)
                 except busmod.UnknownModel as exc:
@@ -217,12 +274,16 @@ class LearnerClient:
                     continue  # the learner is not answering now: keep watching
                 if status.state in ("succeeded", "failed"):
                     with self._lock:
+                        if job_id not in self._watched_jobs:
+                            continue  # its event came meanwhile and was handed on
                         self._watched_jobs.discard(job_id)
-                    for callback in callbacks:
-                        try:
-                            callback(status)
-                        except Exception:  # noqa: BLE001
-                            log.exception("job-ended callback failed")
+                    due.append(status)
+            for status in due:
+                for callback in callbacks:
+                    try:
+                        callback(status)
+                    except Exception:  # noqa: BLE001
+                        log.exception("job-ended callback failed")
 
     def _versions(self, task: str) -> list[busmod.ModelVersion]:
         answer = self._ask("versions", {"task": task})

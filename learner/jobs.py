@@ -7,6 +7,10 @@ waited for the fit (seconds to minutes); a daemon thread is dropped at exit inst
 be doing then is safe to drop: a fit (nothing on disk yet), never a commit — a version is
 written only under :attr:`TrainingJobs.commit`, which the service's close takes, so a stop
 either lets a commit under way finish or keeps the next from starting, never half of one.
+
+A job's end is told once, when its state is final: :class:`JobEvents` publishes it as a
+``JobEvent`` on ``{p}/learner/jobs`` (the REST service waits for it instead of polling the
+``job`` op, which stays the answer for an event it missed).
 """
 
 from __future__ import annotations
@@ -22,10 +26,13 @@ from learner.recording import RecordedTrial, RecordingStore
 from learner.registry import ModelRegistry, ModelVersion, RegistryError
 from learner.training import TrainingRefused, TrainingSpec, train_package
 from learner.workers import Worker
+from wire import qos
+from wire.keys import Keys
+from wire.messages import JobEvent, encode
 
 log = logging.getLogger("rehab.learner")
 
-__all__ = ["MAX_QUEUED", "TrainingJob", "TrainingJobs"]
+__all__ = ["MAX_QUEUED", "JobEvents", "TrainingJob", "TrainingJobs"]
 
 #: Jobs that may wait behind the running fit; a ``train`` beyond them is refused (retry later).
 MAX_QUEUED = 32
@@ -57,14 +64,44 @@ class TrainingJob:
                 "message": self.message, "version": self.version, "created_at": self.created_at}
 
 
+class JobEvents:
+    """The ``JobEvent`` publisher (its own sequence numbers): :meth:`ended` of a job whose
+    state is final (succeeded or failed)."""
+
+    def __init__(self, session, keys: Keys) -> None:
+        self._pub = session.declare_publisher(keys.learner_jobs, **qos.SESSION.kwargs())
+        self._seq = 0
+        self._lock = threading.Lock()
+
+    def ended(self, job: TrainingJob) -> None:
+        with self._lock:
+            self._seq += 1
+            seq = self._seq
+        succeeded = job.state == "succeeded"
+        msg = JobEvent(seq=seq, stamp_ns=time.time_ns(), job_id=job.job_id, task=job.task,
+                       state="succeeded" if succeeded else "failed",
+                       version_id=str((job.version or {}).get("version_id", "")) if succeeded else "",
+                       error="" if succeeded else (job.message or "training failed")[:4096])  # fmt: skip
+        try:
+            self._pub.put(encode(msg))
+        except Exception:  # noqa: BLE001 - closing: the job op still answers for it
+            log.info("job event for %s not published (session closing)", job.job_id)
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
 class TrainingJobs:
     """Every job since the start, and the worker that runs them."""
 
     def __init__(self, store: RecordingStore, registry: ModelRegistry,
-                 promote: Callable[[str, str], ModelVersion], stopping: threading.Event) -> None:  # fmt: skip
+                 promote: Callable[[str, str], ModelVersion], stopping: threading.Event,
+                 ended: Callable[[TrainingJob], None] | None = None) -> None:  # fmt: skip
         """``promote(task, version_id)`` makes a new version current and announces it;
-        ``stopping`` set means the learner is stopping: no fit is committed after it."""
+        ``stopping`` set means the learner is stopping: no fit is committed after it;
+        ``ended(job)`` is told each job whose state became final (``JobEvents.ended``)."""
         self.store, self.registry, self.promote, self.stopping = store, registry, promote, stopping
+        self.ended = ended
         self.commit = threading.Lock()  # held while a version is written; the service's close takes it
         self._jobs: dict[str, TrainingJob] = {}
         self._worker = Worker("learner-train", threads=1, max_queued=MAX_QUEUED)
@@ -94,6 +131,16 @@ class TrainingJobs:
         self._worker.shutdown()
 
     def _run(self, job: TrainingJob, spec: TrainingSpec, uids: list[str], meta: dict, promote: bool) -> None:
+        try:
+            self._fit(job, spec, uids, meta, promote)
+        finally:  # told after the state is final, so a fallback ``job`` question agrees with it
+            if self.ended is not None and job.state in ("succeeded", "failed"):
+                try:
+                    self.ended(job)
+                except Exception:  # noqa: BLE001 - the job's end stands; the job op still says it
+                    log.exception("telling the end of job %s failed", job.job_id)
+
+    def _fit(self, job: TrainingJob, spec: TrainingSpec, uids: list[str], meta: dict, promote: bool) -> None:
         def progress(fraction: float, message: str) -> None:
             job.progress, job.message = round(fraction, 3), message
 

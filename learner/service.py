@@ -3,9 +3,10 @@
 Subscribes to every device's session events and state; records each trial and publishes its
 verdict (``learner.recorder``), catches up on trials a device kept while we were away
 (``learner.catch_up``, asking the gateway through ``learner.device_records``), trains model
-versions as jobs (``learner.jobs``), answers the control ops (``learner.ops``), announces the
-current version of each task and serves versions by id (``learner.announcer``). It talks to
-the other services only through Zenoh — never a shared filesystem.
+versions as jobs and publishes each one's end (``learner.jobs``), answers the control ops
+(``learner.ops``), announces the current version of each task and serves versions by id
+(``learner.announcer``). It talks to the other services only through Zenoh — never a shared
+filesystem.
 
 Work off zenoh's callback threads runs on two bounded workers (``learner.workers``), never a
 thread per event: storing and catching up trials (a few threads: a repair may wait on the
@@ -26,7 +27,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from learner.announcer import CONTENT_TYPE, ModelAnnouncer
 from learner.catch_up import CatchUp
 from learner.device_records import DeviceRecords
-from learner.jobs import TrainingJob, TrainingJobs
+from learner.jobs import JobEvents, TrainingJob, TrainingJobs
 from learner.ops import LearnerOps
 from learner.recorder import Recorder, RecordingEvents, trial_uid
 from learner.recording import RecordingStore
@@ -80,7 +81,9 @@ class LearnerService:
         self.recorder = Recorder(self.store, device_records, self.events, self._storing, self.counters["state"])
         self.catch_up = CatchUp(device_records, self.recorder, self._storing)
         self.announcer = ModelAnnouncer(session, keys, self.registry, specs, signing_key)
-        self.jobs = TrainingJobs(self.store, self.registry, self.announcer.promote, self._stop)
+        self.job_events = JobEvents(session, keys)
+        self.jobs = TrainingJobs(self.store, self.registry, self.announcer.promote, self._stop,
+                                 ended=self.job_events.ended)
         self.ops = LearnerOps(self.recorder, self.jobs, self.registry, self.announcer, specs, self._status_counters)
         self._declared = [
             session.declare_subscriber(keys.all_devices("session"), self._on_session),
@@ -148,7 +151,7 @@ class LearnerService:
         self.jobs.shutdown()
         if not self.jobs.commit.acquire(timeout=commit_wait_s):
             log.warning("a model version was still being written %.0f s after the stop", commit_wait_s)
-        for entity in (*self._declared, self.events):
+        for entity in (*self._declared, self.events, self.job_events):
             try:
                 entity.undeclare()
             except Exception:

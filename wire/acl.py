@@ -146,6 +146,7 @@ def role_grants(role: str, keys: Keys) -> tuple[Grant, ...]:
             Grant("publish", f"{p}/models/*/current", "model announcements"),
             Grant("publish", f"{p}/learner/*/status", "learner ServiceStatus"),
             Grant("publish", keys.learner_recordings, "a trial's recording stored / refused"),
+            Grant("publish", keys.learner_jobs, "a training job ended"),
             Grant("token", keys.alive_any("learner"), "learner online"),
         )
     if role == "api":  # clinic/zenoh_bus.py
@@ -157,6 +158,7 @@ def role_grants(role: str, keys: Keys) -> tuple[Grant, ...]:
             Grant("subscribe", f"{p}/assist/*/status", "assist status"),
             Grant("subscribe", keys.all_trial_summaries, "per-trial summaries"),
             Grant("subscribe", keys.learner_recordings, "recordings stored / refused"),
+            Grant("subscribe", keys.learner_jobs, "training jobs ended"),
             Grant("query", keys.all_devices("control"), "start/stop trial, estop, rearm, status"),
             Grant("query", keys.learner_control, "train / promote / roll back / recordings"),
             Grant("query", keys.all_trial_summaries, "a missed per-trial summary"),

@@ -15,6 +15,7 @@ Layout (``{p}`` = prefix, default ``rehab``; ``{dev}`` = device id)::
     {p}/models/{task}/versions/{model_id}  queryable: ModelBlob
     {p}/learner/control                  queryable: ControlRequest -> ControlReply
     {p}/learner/recordings               RecordingEvent (a trial's recording stored / refused)
+    {p}/learner/jobs                     JobEvent (a training job ended: succeeded / failed)
     {p}/alive/{service}/{instance}       liveliness tokens
 
 Sequence numbers and versions travel in payloads, never in keys (publishers are declared once).
@@ -169,6 +170,11 @@ class Keys:
     def learner_recordings(self) -> str:
         """RecordingEvent: the learner stored (or refused) a trial's recording."""
         return f"{self.prefix}/learner/recordings"
+
+    @property
+    def learner_jobs(self) -> str:
+        """JobEvent: one of the learner's training jobs ended (succeeded or failed)."""
+        return f"{self.prefix}/learner/jobs"
 
     def alive(self, service: str, instance: str) -> str:
         """Liveliness token of one service instance."""

@@ -28,8 +28,8 @@ Where each message is defined, by its job: :mod:`wire.state_batch` (the state st
 :mod:`wire.command` (the assist's command), :mod:`wire.device_messages` (what a gateway says:
 SessionEvent, DeviceStatus, FaultEvent, TrialRecord), :mod:`wire.model_messages`
 (ModelAnnouncement, ModelBlob), :mod:`wire.service_messages` (ControlRequest/Reply,
-ServiceStatus, TrialSummary, the learner's RecordingEvent); the flags in :mod:`wire.flags`, the loops' counting decoder in
-:mod:`wire.decode_counters`. This module is the one list of them all and the codec API;
+ServiceStatus, TrialSummary, the learner's RecordingEvent and JobEvent); the flags in
+:mod:`wire.flags`, the loops' counting decoder in :mod:`wire.decode_counters`. This module is the one list of them all and the codec API;
 ``from wire.messages import X`` (or ``from wire import X``) works for every one.
 
 :func:`encode` never validates (the hot path stays lean); :func:`decode` always does, and raises
@@ -49,6 +49,7 @@ from wire.model_messages import ModelAnnouncement, ModelBlob
 from wire.service_messages import (
     ControlReply,
     ControlRequest,
+    JobEvent,
     RecordingEvent,
     ServiceStatus,
     TrialSummary,
@@ -57,7 +58,7 @@ from wire.state_batch import StateBatch
 
 __all__ = [
     "KINDS", "MESSAGE_TYPES", "Message", "SCHEMA_VERSION", "ZERO3", "CommandFlags", "ControlReply",
-    "ControlRequest", "DecodeCounters", "DeviceStatus", "FaultEvent", "ForceCommand",
+    "ControlRequest", "DecodeCounters", "DeviceStatus", "FaultEvent", "ForceCommand", "JobEvent",
     "ModelAnnouncement", "ModelBlob", "RecordingEvent", "ServiceStatus", "SessionEvent", "StateBatch", "StateFlags",
     "TrialRecord", "TrialSummary", "decode", "encode", "encode_command",
 ]  # fmt: skip
@@ -65,12 +66,12 @@ __all__ = [
 Message = (
     StateBatch | ForceCommand | SessionEvent | DeviceStatus | FaultEvent | ModelAnnouncement
     | ModelBlob | ControlRequest | ControlReply | ServiceStatus | TrialSummary | TrialRecord
-    | RecordingEvent
+    | RecordingEvent | JobEvent
 )  # fmt: skip
 MESSAGE_TYPES: tuple[type, ...] = (
     StateBatch, ForceCommand, SessionEvent, DeviceStatus, FaultEvent, ModelAnnouncement,
     ModelBlob, ControlRequest, ControlReply, ServiceStatus, TrialSummary, TrialRecord,
-    RecordingEvent,
+    RecordingEvent, JobEvent,
 )  # fmt: skip
 KINDS: dict[str, type] = {cls.KIND: cls for cls in MESSAGE_TYPES}
 

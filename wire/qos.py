@@ -12,6 +12,8 @@ when a queue is full (``CongestionControl``).
   bulk traffic. Published from a worker thread, never from the 1 kHz loop, so BLOCK cannot stall
   the loop.
 * ``session``: ``BLOCK``, ``INTERACTIVE_LOW``: trial boundaries define the learner's data set.
+  The learner's own events (a recording stored / refused, a training job ended) go the same
+  way: rare, and someone waits on each.
 * ``control`` replies: ``BLOCK``, ``INTERACTIVE_LOW``.
 * ``status``: ``BLOCK``, ``DATA_LOW`` (counters at ~2 Hz, from a worker thread).
 * ``models``: ``BLOCK``, ``DATA`` (announcements and blobs; large, rare, must arrive).

@@ -3,7 +3,8 @@
 ``ControlRequest``/``ControlReply`` are the request/reply of every control queryable
 (:mod:`wire.rpc`); ``ServiceStatus`` the low-rate counters of the assist and the learner;
 ``TrialSummary`` the assist's measures of one trial against the therapist's model;
-``RecordingEvent`` the learner's verdict on a trial's recording. Map messages
+``RecordingEvent`` the learner's verdict on a trial's recording; ``JobEvent`` the end of one of
+its training jobs. Map messages
 (:mod:`wire.map_codec`).
 """
 
@@ -17,7 +18,7 @@ from wire.errors import InvalidValue, WrongKind
 from wire.map_codec import Checker, MapMessage, _bool, _dict, _enum, _optional, _str
 from wire.tasks import CONTROLLERS
 
-__all__ = ["ControlReply", "ControlRequest", "RecordingEvent", "ServiceStatus", "TrialSummary"]
+__all__ = ["ControlReply", "ControlRequest", "JobEvent", "RecordingEvent", "ServiceStatus", "TrialSummary"]
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,43 @@ class RecordingEvent(MapMessage):
         "source": _str(32),
         "reason": _str(4096),
     }
+
+
+@dataclass(frozen=True)
+class JobEvent(MapMessage):
+    """The end of one of the learner's training jobs: ``succeeded`` (``version_id``, the new
+    version in the registry) or ``failed`` (``error``, why). Published once, when the job's
+    state is final; whoever started the job listens for it instead of polling the learner's
+    ``job`` op, which stays the fallback for an event missed. The states are the job's own
+    (``learner.jobs.TrainingJob.state``, ``clinic.bus.JobStatus.state``)."""
+
+    seq: int
+    stamp_ns: int
+    job_id: str
+    task: str
+    state: str  # 'succeeded' | 'failed'
+    version_id: str = ""
+    error: str = ""
+
+    KIND: ClassVar[str] = "job_event"
+    MAX_BYTES: ClassVar[int] = 8 * 1024
+    STATES: ClassVar[tuple[str, ...]] = ("succeeded", "failed")
+    SCHEMA: ClassVar[dict[str, Checker]] = {
+        "job_id": _str(64),
+        "task": _str(128),
+        "state": _enum(*STATES),
+        "version_id": _str(128),
+        "error": _str(4096),
+    }
+
+    def __post_init__(self) -> None:
+        # a succeeded job names its version and a failed one says why: the receiver shows both
+        if not self.job_id:
+            raise ValueError("job_id is empty")
+        if self.state == "succeeded" and (not self.version_id or self.error):
+            raise ValueError("a succeeded job names its version_id and has no error")
+        if self.state == "failed" and (not self.error or self.version_id):
+            raise ValueError("a failed job says why (error) and names no version_id")
 
 
 @dataclass(frozen=True)

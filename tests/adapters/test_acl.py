@@ -101,6 +101,17 @@ def test_only_the_api_queries_learner_control():
     assert who("serve", "rehab/learner/control") == {"learner"}
 
 
+def test_only_the_learner_tells_its_events_and_only_the_api_hears_them():
+    """RecordingEvent on learner/recordings and JobEvent on learner/jobs: the learner puts them,
+    the api subscribes (and the learner is told of the api's subscriber: discovery)."""
+    for key in ("rehab/learner/recordings", "rehab/learner/jobs"):
+        assert who("publish", key) == {"learner"}
+        assert who("subscribe", key) == {"api"}
+        assert who_msg("put", "ingress", key) == {"learner"}
+        assert who_msg("put", "egress", key) == {"api"}
+        assert A.allowed(ACL, "learner", "declare_subscriber", "egress", key)
+
+
 def test_only_the_learner_announces_and_serves_models():
     for task in ("door", "cake"):
         assert who("publish", f"rehab/models/{task}/current") == {"learner"}

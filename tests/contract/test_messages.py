@@ -16,6 +16,7 @@ from wire import (
     DeviceStatus,
     FaultEvent,
     ForceCommand,
+    JobEvent,
     ModelAnnouncement,
     ModelBlob,
     RecordingEvent,
@@ -80,6 +81,8 @@ SAMPLES = [
                  model_id="ab12cd", samples=4000, force_rmse_n=0.8, in_band_fraction=0.9,
                  patient_force_rmse_n=None, patient_in_band_fraction=None, mean_assist_n=1.5,
                  peak_assist_n=4.0, patient_share=0.6),
+    JobEvent(seq=1, stamp_ns=2, job_id="0123456789abcdef", task="door", state="succeeded",
+             version_id="ab" * 32),
 ]  # fmt: skip
 
 
