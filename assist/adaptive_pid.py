@@ -25,8 +25,8 @@ How the variability enters is ``coupling``:
     stay 2σ short for the whole trial: a task held at the band's edge, e.g. a door 0.3 N short
     of the therapist's hold force, is never done). It is driven only as the patient's own error
     leaves the band and forgets, at the leak rate, while the patient alone is inside it;
-  - the band has a width in time (``lag_tolerance_s`` > 0; 0.3 s by default, 0 in
-    ``CLOCK_BAND``): the therapist's force is looked up at the patient's progress along the
+  - optionally the band has a width in time (``lag_tolerance_s`` > 0; 0.3 s in ``TIME_BAND``,
+    0.5 s in ``PROGRESS_BAND``, 0 by default): the therapist's force is looked up at the patient's progress along the
     therapist's mean hand path, up to ``lag_tolerance_s`` behind the clock
     (:class:`learner.time_reference.ProgressClock`, applied by ``assist.controller``): a
     patient a little behind the therapist's schedule is compared with where they are, not
@@ -81,7 +81,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["CLOCK_BAND", "COUPLINGS", "PROGRESS_BAND", "PidGains", "AdaptivePidSettings", "AdaptivePid", "PidTerms"]
+__all__ = ["CLOCK_BAND", "COUPLINGS", "PROGRESS_BAND", "TIME_BAND", "PidGains", "AdaptivePidSettings", "AdaptivePid", "PidTerms"]
 
 #: How the therapist's variability enters the law (module doc).
 COUPLINGS = ("band", "gains")
@@ -123,11 +123,13 @@ class AdaptivePidSettings:
     sees, ``lag_tolerance_s`` how far behind the clock the patient's progress may index the
     reference (0: the clock alone), ``late_recentre_per_s`` the recentring rate (1/s) for a
     patient held up — the reference pinned ``lag_tolerance_s`` behind the clock — whether or not
-    their own force is inside the band (0: off). The defaults are the band law measured in
-    docs/METHOD.md (issue 14, session 6: a 0.3 s width in time, recentring 2/s, forgetting 20/s,
-    0.5/s for a patient held up). Kept as options: ``CLOCK_BAND`` (the default before, the clock
-    alone) and ``PROGRESS_BAND`` (0.5 s, 1.5/s: it left a door patient without help on a wide,
-    K = 2, door band); the printed law is ``coupling="gains"``.
+    their own force is inside the band (0: off). The defaults are the band law on the clock alone
+    (``CLOCK_BAND``: recentring 3/s, forgetting 5/s). Options: ``TIME_BAND`` (issue 14, session 6:
+    a 0.3 s width in time, recentring 2/s, forgetting 20/s, 0.5/s for a patient held up; it meets
+    the issue's share and inside-band criteria offline and in one live quick demo, but left the
+    cake's patient-2 at 99 % of the cut when the 6 s ran out in 2 of 3 live quick demos, so it is
+    not the default: docs/METHOD.md) and ``PROGRESS_BAND`` (0.5 s, 1.5/s: it left a door patient
+    without help on a wide, K = 2, door band); the printed law is ``coupling="gains"``.
     """
 
     gains: PidGains = field(default_factory=PidGains)
@@ -135,11 +137,11 @@ class AdaptivePidSettings:
     coupling: str = "band"
     form: str = "sigma"
     band_sigmas: float = 2.0
-    leak_per_s: float = 20.0
-    recentre_per_s: float = 2.0
+    leak_per_s: float = 5.0
+    recentre_per_s: float = 3.0
     error_filter_s: float = 0.03
-    lag_tolerance_s: float = 0.3
-    late_recentre_per_s: float = 0.5
+    lag_tolerance_s: float = 0.0
+    late_recentre_per_s: float = 0.0
     derivative_filter_s: float = 0.05
     integral_limit_n: float = 8.0
     force_limit_n: float = 12.0
@@ -166,8 +168,11 @@ class AdaptivePidSettings:
         return self.adaptive and self.coupling == "band"
 
 
-#: The band law with the clock alone: the default until issue 14's session 6 (docs/METHOD.md).
+#: The band law with the clock alone: the default (docs/METHOD.md, issue 14).
 CLOCK_BAND = AdaptivePidSettings(leak_per_s=5.0, recentre_per_s=3.0, lag_tolerance_s=0.0, late_recentre_per_s=0.0)
+#: The band law with a 0.3 s width in time and the held-up recentring (issue 14, session 6): an
+#: option until its live completion margin on the cake's patient-2 holds (class doc).
+TIME_BAND = AdaptivePidSettings(leak_per_s=20.0, recentre_per_s=2.0, lag_tolerance_s=0.3, late_recentre_per_s=0.5)
 #: The band law with a 0.5 s width in time (issue 14; module doc), an option, not the default.
 PROGRESS_BAND = AdaptivePidSettings(leak_per_s=5.0, recentre_per_s=1.5, lag_tolerance_s=0.5, late_recentre_per_s=0.0)
 

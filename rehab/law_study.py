@@ -27,7 +27,7 @@ from dataclasses import fields, replace
 
 import numpy as np
 
-from assist.adaptive_pid import CLOCK_BAND, PROGRESS_BAND, AdaptivePidSettings
+from assist.adaptive_pid import CLOCK_BAND, PROGRESS_BAND, TIME_BAND, AdaptivePidSettings
 from assist.controller import AssistController, AssistLaw, PreparedModel
 from assist.performance import TrialPerformance
 from gateway.trials import COLUMNS, assist_measures
@@ -149,7 +149,8 @@ def experiment(task_name: str, adaptive: AdaptivePidSettings, full: bool = False
 
 #: Named laws ``--law`` starts from (the overrides apply to it): the default, the two band laws
 #: it replaced (assist.adaptive_pid) and eq. 12 as printed.
-LAWS = {"default": AdaptivePidSettings(), "clock_band": CLOCK_BAND, "progress_band": PROGRESS_BAND,
+LAWS = {"default": AdaptivePidSettings(), "clock_band": CLOCK_BAND, "time_band": TIME_BAND,
+        "progress_band": PROGRESS_BAND,
         "printed": AdaptivePidSettings(coupling="gains")}
 
 #: Where each patient's assisted trials sit in the demo's order of reproductions (see experiment).

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from assist.adaptive_pid import CLOCK_BAND, PROGRESS_BAND, AdaptivePidSettings
+from assist.adaptive_pid import CLOCK_BAND, PROGRESS_BAND, TIME_BAND, AdaptivePidSettings
 from assist.controller import AssistController, AssistLaw, PreparedModel
 from assist.performance import TrialPerformance
 from learner.impedance_model import ImpedanceModel
@@ -149,10 +149,10 @@ def test_the_batch_driver_reproduces_the_golden_values(name, batch_size):
     _check(name, scenario_outputs(name, batch=True, batch_size=batch_size))
 
 
-@pytest.mark.parametrize("settings", [PROGRESS_BAND, AdaptivePidSettings()], ids=["progress_band", "default"])
+@pytest.mark.parametrize("settings", [PROGRESS_BAND, TIME_BAND], ids=["progress_band", "time_band"])
 @pytest.mark.parametrize("axes", [(0,), (0, 1)])
 def test_the_batch_driver_is_the_per_sample_step_under_the_band_law_with_a_width_in_time(axes, settings):
-    """The band law with a width in time (PROGRESS_BAND, and the default: its recentring of a
+    """The band law with a width in time (PROGRESS_BAND, and TIME_BAND: its recentring of a
     patient held up too) reads the reference at the patient's progress (a stateful clock): both
     drivers give the same outputs, sample for sample."""
     SCENARIOS["default"] = (axes, settings, AssistLaw(), True)

@@ -110,10 +110,10 @@ def test_works_on_a_tabulated_model_path():
 
 def test_only_the_band_law_reads_the_reference_at_the_patients_progress():
     """The fixed-gain baseline, the printed law and the clock-only band law compare with the clock;
-    the band law with a width in time (the default, 0.3 s; PROGRESS_BAND, 0.5 s) with a moment at
+    the band law with a width in time (TIME_BAND, 0.3 s; PROGRESS_BAND, 0.5 s) with a moment at
     most its lag tolerance behind it (a
     stalled patient: exactly that)."""
-    from assist.adaptive_pid import CLOCK_BAND, PROGRESS_BAND, AdaptivePidSettings
+    from assist.adaptive_pid import CLOCK_BAND, PROGRESS_BAND, TIME_BAND, AdaptivePidSettings
     from assist.controller import AssistController, PreparedModel
     from learner import ImpedanceModel
     from learner.synthetic import door_demonstrations
@@ -122,7 +122,8 @@ def test_only_the_band_law_reads_the_reference_at_the_patients_progress():
     prepared = PreparedModel(model, (0,), 200.0, 10.0)
     clock_mean = lambda t: prepared.reference([0.0], t, True)[0][0]  # noqa: E731
     for settings, lag in ((AdaptivePidSettings(adaptive=False), 0.0), (AdaptivePidSettings(coupling="gains"), 0.0),
-                          (PROGRESS_BAND, 0.5), (CLOCK_BAND, 0.0), (AdaptivePidSettings(), 0.3)):
+                          (PROGRESS_BAND, 0.5), (CLOCK_BAND, 0.0), (TIME_BAND, 0.3),
+                          (AdaptivePidSettings(), 0.0)):
         ctl = AssistController(settings)
         ctl.set_model(prepared)
         ctl.start_trial(1, True)
