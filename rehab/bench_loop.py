@@ -359,28 +359,39 @@ def _run_device(args: argparse.Namespace) -> int:
     rt = RoundTrips(int((args.warmup_s + args.seconds + 90) * RATE_HZ))
     threading.Thread(target=_read_frames, args=(sock, rt.answered), daemon=True).start()
     pad = b"\0" * (state_size - _FRAME.size)
+    _send_paced(args, rt, lambda seq: sock.sendall(_FRAME.pack(state_size, seq) + pad), "the echo's first answer",
+                wake_every_sample=False)  # fmt: skip
+    sock.close()
+    return 0
+
+
+def _send_paced(args: argparse.Namespace, rt: RoundTrips, send, first_answer: str, wake_every_sample: bool) -> None:
+    """A device's sending side on absolute deadlines: ``send(seq)`` every stream period (``seq``
+    numbered by sample, as the gateway's messages are), each timed in ``rt``, until the window
+    (opened once the first answer came) has been measured. ``wake_every_sample``: wake every
+    1 ms whatever the stream rate, as a device loop does (else once per message)."""
     seq = [0]
     done = threading.Event()
 
     def measure():
-        wait_until(lambda: rt.ans_ns.any(), 30, "the echo's first answer", poll_s=0.02)
+        wait_until(lambda: rt.ans_ns.any(), 60, first_answer, poll_s=0.02)
         _window(Path(args.out), lambda: seq[0], args.warmup_s, args.seconds, rt)
         done.set()
 
     threading.Thread(target=measure, daemon=True).start()
-    period = 1.0 / RATE_HZ
     per_message = _samples(args)
+    step = 1 if wake_every_sample else per_message
     next_s = time.perf_counter()
-    while not done.is_set():
+    deadline = time.monotonic() + args.warmup_s + args.seconds + 90
+    while not done.is_set() and time.monotonic() < deadline:
         wait = next_s - time.perf_counter()
         if wait > 0:
             time.sleep(wait)
-        next_s += period * per_message
-        seq[0] += per_message  # numbered by sample, as the gateway's messages are
-        rt.published(seq[0])
-        sock.sendall(_FRAME.pack(state_size, seq[0]) + pad)
-    sock.close()
-    return 0
+        next_s += step / RATE_HZ
+        seq[0] += step
+        if seq[0] % per_message == 0:
+            rt.published(seq[0])
+            send(seq[0])
 
 
 # -- roles: the zenoh floor -------------------------------------------------------------------
@@ -460,29 +471,9 @@ def _run_zdevice(args: argparse.Namespace) -> int:
         sub = session.declare_subscriber(keys.command, zenoh.handlers.Callback(on_command, indirect=False))
         settle_heap("bench zenoh floor started")
         pad = b"\0" * (state_size - _FRAME.size)
-        seq = [0]
-        done = threading.Event()
-
-        def measure():
-            wait_until(lambda: rt.ans_ns.any(), 60, "the zenoh echo's first answer", poll_s=0.02)
-            _window(Path(args.out), lambda: seq[0], args.warmup_s, args.seconds, rt)
-            done.set()
-
-        threading.Thread(target=measure, daemon=True).start()
-        period = 1.0 / RATE_HZ
-        per_message = _samples(args)
-        next_s, cycle = time.perf_counter(), 0
-        deadline = time.monotonic() + args.warmup_s + args.seconds + 90
-        while not done.is_set() and time.monotonic() < deadline:
-            wait = next_s - time.perf_counter()
-            if wait > 0:
-                time.sleep(wait)
-            next_s += period  # the device's loop runs every 1 ms whatever the stream rate
-            cycle += 1
-            seq[0] = cycle
-            if cycle % per_message == 0:
-                rt.published(cycle)
-                pub.put(_FRAME.pack(state_size, cycle) + pad)
+        # the device's loop runs every 1 ms whatever the stream rate
+        _send_paced(args, rt, lambda seq: pub.put(_FRAME.pack(state_size, seq) + pad),
+                    "the zenoh echo's first answer", wake_every_sample=True)  # fmt: skip
         sub.undeclare()
     return 0
 
