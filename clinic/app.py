@@ -1,7 +1,7 @@
 """``create_app(settings, bus)`` — the FastAPI application factory.
 
 Start-up work happens here, not in a lifespan hook, so an app that exists is an app whose
-database is migrated and whose interrupted trials are recovered (see :mod:`clinic.service`).
+database is migrated and whose interrupted trials are recovered (see :mod:`clinic.session_trials`).
 """
 
 from __future__ import annotations
