@@ -63,7 +63,7 @@ def _report(model, demos, source: str, fit_s: float) -> None:
     if len(scores) > 1:
         selection = model.provenance_["selection"]
         name = {"heldout_nll": "held-out NLL", "bic": "BIC"}.get(selection["criterion"], selection["criterion"])
-        how = f"{selection['folds']} demonstration folds, 1-SE rule" if "folds" in selection else "strided samples"
+        how = f"{selection['folds']} demonstration folds, 1-SE rule" if "folds" in selection else "trial-clock subsample"
         print(f"K by {name:9s}: {model.n_components_}   ({how}; {selection['n_samples']} rows per fit)")
         print(f"{name:14s}: " + "  ".join(f"K={k}: {v:.2f}" for k, v in scores.items()))
     else:

@@ -12,8 +12,10 @@ K (when ``n_components=None``) is chosen over ``k_range`` by ``selection``: ``"h
 demonstration out, at most ``selection_folds`` folds; lower negative log-likelihood per sample is
 better); ``"bic"`` — BIC, which on 100 Hz demonstrations sits at the top of the range (see
 :mod:`learner.selection`), and is what a fit on a single trial falls back to. Candidate fits use
-an evenly strided subsample of at most ``selection_max_samples`` rows (adjacent samples at 100 Hz
-are nearly duplicates, so this loses little) with the looser EM tolerance ``selection_tol``; the
+a subsample of about ``selection_max_samples`` rows taken at the same trial-clock instants
+whatever a demonstration's row count, staggered across demonstrations
+(:func:`learner.selection.trial_clock_rows`; adjacent samples at 100 Hz are nearly duplicates,
+so this loses little) with the looser EM tolerance ``selection_tol``; the
 winner is then fitted on such a subsample of all rows and refitted on all of them at ``tol``,
 warm-started from it. (sklearn's EM costs ~1 ms per component per iteration regardless of n at
 these sizes, so the iteration count is what matters.) The scores are kept in
@@ -37,7 +39,7 @@ from threadpoolctl import threadpool_limits
 
 from learner.gmr import MIXTURE_COVARIANCES
 from learner.gmr_query import DEFAULT_SUPPORT_LEVELS, ForcePredictor, Prediction
-from learner.selection import CandidateMixture, heldout_scores, one_standard_error_k, strided
+from learner.selection import CandidateMixture, heldout_scores, one_standard_error_k, trial_clock_rows
 from learner.serialization import ModelFormatError, decode_model, encode_model
 
 __all__ = ["ImpedanceModel"]
@@ -226,7 +228,7 @@ class ImpedanceModel(BaseEstimator):
 
         Returns (fitted mixture, {K: score}, the provenance of the choice).
         """
-        sub = strided(z, self.selection_max_samples)
+        sub = z[trial_clock_rows(z, sizes, self.selection_max_samples)]
         # A looser tolerance while comparing K; the winner's refit uses ``tol``.
         tol = self.tol if sub.shape[0] == z.shape[0] else max(float(self.tol), float(self.selection_tol))
         heldout = self.selection == "heldout" and len(candidates) > 1 and len(sizes) >= 2

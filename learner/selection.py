@@ -39,15 +39,69 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["CandidateMixture", "demonstration_folds", "heldout_scores", "one_standard_error_k", "strided"]
+__all__ = ["CandidateMixture", "clock_stride", "demonstration_folds", "heldout_scores", "one_standard_error_k",
+           "trial_clock_rows"]
 
 _TINY = 10 * np.finfo(float).eps
 
 
-def strided(rows: np.ndarray, max_rows: int) -> np.ndarray:
-    """Every k-th row so that at most ``max_rows`` remain (adjacent 100 Hz rows are near-duplicates)."""
-    stride = max(1, int(np.ceil(rows.shape[0] / max(int(max_rows), 1))))
-    return rows[::stride]
+def clock_stride(n_rows: int, max_rows: int) -> int:
+    """The subsample's stride in samples: ``n_rows / max_rows`` rounded half up (at least 1).
+
+    Rounded rather than ceiled so that a set whose rows are an exact multiple of ``max_rows``
+    (25 six-second cake demonstrations at 100 Hz: 15 000 rows, 30 × 500) keeps its stride when
+    each demonstration gains one final row (15 025 rows: ceil gives 31, half up 30). The
+    subsample is therefore *about* ``max_rows`` rows (at most 1.5 × when the ratio is near 1).
+    """
+    return max(1, int(np.floor(int(n_rows) / max(int(max_rows), 1) + 0.5)))
+
+
+def trial_clock_rows(rows: np.ndarray, trial_sizes: Sequence[int], max_rows: int) -> np.ndarray:
+    """Indices of about ``max_rows`` of ``rows`` taken at instants of the trial clock.
+
+    ``rows`` (n, D) are demonstrations one after another in the order of ``trial_sizes``, time
+    in the last column (any units). With the recording's sample period dt (the median step of
+    time inside a demonstration) and the stride s of :func:`clock_stride`, demonstration r of
+    the m in ``rows`` is sampled at the instants t₀ + (⌊r·s/m⌋ + i·s)·dt (t₀ the earliest time
+    of all), each taken as its nearest row within dt/2: the same instants whatever the row
+    count, and the demonstrations staggered evenly over one stride so that together they cover
+    the trial's time. The stride of a whole-array ``rows[::s]`` instead made every
+    demonstration's moments depend on the row counts of those before it: with 600-row cake
+    trials (s = 30) all 25 were sampled at the same 20 moments and K came out 8, with 599 or
+    601 rows staggered and K = 9 (issue 14, docs/METHOD.md). Where the last column is not in
+    time order inside a demonstration, each takes every s-th of its rows from row ⌊r·s/m⌋.
+    """
+    sizes = [int(v) for v in trial_sizes]
+    n = rows.shape[0]
+    if sum(sizes) != n:
+        raise ValueError(f"trial_sizes {sizes} must sum to the {n} rows")
+    stride = clock_stride(n, max_rows)
+    if stride == 1:
+        return np.arange(n)
+    t = rows[:, -1]
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    bounds, m = list(zip(starts[:-1], starts[1:])), len(sizes)
+    steps = [np.diff(t[a:b]) for a, b in bounds]
+    if not all(np.all(d > 0) for d in steps):
+        # the last column is not a clock (rows not in time order): the same stagger in rows
+        return np.concatenate([np.arange(a + (r * stride) // m, b, stride) for r, (a, b) in enumerate(bounds)])
+    dt = float(np.median(np.concatenate(steps))) if n > m else 1.0
+    origin = float(t.min())
+    picked = []
+    for r, (a, b) in enumerate(bounds):
+        tr = t[a:b]
+        if tr.size == 1:
+            picked.append(np.array([a]))
+            continue
+        phase = (r * stride) // m
+        first = int(np.floor(((tr[0] - origin) / dt - phase) / stride)) - 1
+        last = int(np.ceil(((tr[-1] - origin) / dt - phase) / stride)) + 1
+        instants = origin + (phase + stride * np.arange(first, last + 1)) * dt
+        k = np.clip(np.searchsorted(tr, instants), 1, tr.size - 1)
+        k = k - ((instants - tr[k - 1]) < (tr[k] - instants))
+        near = np.abs(tr[k] - instants) <= 0.5 * dt
+        picked.append(a + np.unique(k[near]))
+    return np.concatenate(picked)
 
 
 class CandidateMixture:
@@ -134,18 +188,25 @@ def heldout_scores(z: np.ndarray, trial_sizes: Sequence[int], candidates: Sequen
     """Negative mean held-out log-likelihood per sample for each K in ``candidates``.
 
     ``z`` (n, D) are the joint samples, demonstration after demonstration in the order of
-    ``trial_sizes``. Each fit uses at most ``max_rows`` strided training rows; each fold is
-    scored on at most ``max_rows`` strided held-out rows, and the folds are pooled by their
+    ``trial_sizes``. Each fit uses about ``max_rows`` training rows and each fold is scored on
+    about ``max_rows`` held-out rows, both taken on the trial clock (:func:`trial_clock_rows`
+    of the fold's own demonstrations), and the folds are pooled by their
     number of scored rows. Candidates stop at the first K with more components than a fold's
     training rows. Returns ({K: score}, detail): detail holds the number of folds, the
     demonstrations each holds out and ``per_fold`` (one list of fold scores per scored K).
     """
     folds = demonstration_folds(trial_sizes, max_folds)
+    sizes = [int(s) for s in trial_sizes]
+    n_folds = len(folds)
+
+    def pool(trials: list[int]) -> np.ndarray:
+        rows = np.vstack([z[a:a + sizes[i]] for i, a in enumerate(np.cumsum([0] + sizes[:-1])) if i in trials])
+        return rows[trial_clock_rows(rows, [sizes[i] for i in trials], max_rows)]
+
     splits = []
-    for held in folds:
-        train = np.ones(z.shape[0], dtype=bool)
-        train[held] = False
-        splits.append((strided(z[train], max_rows), strided(z[held], max_rows)))
+    for f in range(n_folds):
+        held = [i for i in range(len(sizes)) if i % n_folds == f]
+        splits.append((pool([i for i in range(len(sizes)) if i % n_folds != f]), pool(held)))
     weights = [test.shape[0] for _, test in splits]
     scores: dict[int, float] = {}
     per_fold: list[list[float]] = []

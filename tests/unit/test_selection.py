@@ -5,8 +5,8 @@ import pytest
 from sklearn.mixture import GaussianMixture
 
 from learner import ImpedanceModel
-from learner.selection import CandidateMixture, demonstration_folds, heldout_scores, one_standard_error_k
-from learner.synthetic import door_demonstrations
+from learner.selection import CandidateMixture, demonstration_folds, heldout_scores, one_standard_error_k, trial_clock_rows
+from learner.synthetic import cake_demonstrations, door_demonstrations
 
 
 def clusters(rng, n=300, d=3):
@@ -77,3 +77,53 @@ def test_a_single_trial_falls_back_to_bic():
 def test_selection_setting_is_validated():
     with pytest.raises(ValueError, match="selection must be one of"):
         ImpedanceModel(selection="aic").fit(door_demonstrations(n_trials=2, n_samples=200, seed=0))
+
+
+def _with_final_row(z, sizes):
+    """Each demonstration with one more row at its end, one sample period later (as the live
+    recorder's t = 6.00 s row of a 6 s trial)."""
+    out, start = [], 0
+    for n in sizes:
+        trial = z[start:start + n]
+        dt = trial[1, -1] - trial[0, -1]
+        out.append(np.vstack([trial, np.r_[trial[-1, :-1], trial[-1, -1] + dt][None]]))
+        start += n
+    return np.vstack(out), [n + 1 for n in sizes]
+
+
+def test_trial_clock_subsample_does_not_move_with_one_extra_final_row():
+    # 25 six-second demonstrations at 100 Hz: 15 000 rows, an exact multiple of the 500 asked
+    # for; with 601 rows each, an evenly strided subsample changed stride (30 -> 31) and every
+    # demonstration's moments with it.
+    sizes = [600] * 25
+    t = np.tile(np.arange(600) / 100.0, 25)
+    z = np.column_stack([np.sin(t), t])
+    longer, longer_sizes = _with_final_row(z, sizes)
+    short = z[trial_clock_rows(z, sizes, 500)]
+    long = longer[trial_clock_rows(longer, longer_sizes, 500)]
+    assert short.shape[0] == 500
+    extra = long[long[:, -1] > 5.995]  # the appended rows only
+    assert 0 < extra.shape[0] <= 25
+    np.testing.assert_array_equal(long[long[:, -1] <= 5.995], short)
+    # the demonstrations are staggered: together they are sampled at 500 distinct moments
+    assert np.unique(np.round(short[:, -1], 6)).size == 500
+    # the moments are the trial clock's, not the rows': a demonstration that starts one sample
+    # late is sampled at the same instants as the others
+    late = np.vstack([z[600:], z[:600][1:]])
+    picked = late[trial_clock_rows(late, [600] * 24 + [599], 500)]
+    assert set(np.round(picked[:, -1], 6)) <= set(np.round(short[:, -1], 6)) | {0.0}
+
+
+def test_one_extra_final_row_per_demonstration_leaves_k_unchanged():
+    # 25 cake-like demonstrations of 600 rows: the strided subsample chose K = 8, and K = 9 with
+    # 601 rows; on the trial clock both see the same instants.
+    demos = cake_demonstrations(n_trials=25, n_samples=600, seed=2)
+    z = np.vstack([d.joint_samples() for d in demos])
+    sizes = [d.n_samples for d in demos]
+    longer, longer_sizes = _with_final_row(z, sizes)
+    fit = [ImpedanceModel(random_state=0, k_range=(6, 10)).fit_samples(x, p=2, trial_ids=list(range(25)),
+                                                                     trial_sizes=s)
+           for x, s in ((z, sizes), (longer, longer_sizes))]
+    assert fit[0].n_components_ == fit[1].n_components_
+    curves = [np.array(m.provenance_["selection"]["heldout_nll"]) for m in fit]
+    np.testing.assert_allclose(curves[0], curves[1], atol=0.02)
