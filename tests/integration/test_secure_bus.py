@@ -235,6 +235,29 @@ def test_only_the_learner_announces_and_serves_models(clients):
     assert answers(KEYS.model_version("door", "abc")) == []
 
 
+def test_only_the_learners_events_reach_the_api(clients):
+    """learner/recordings (RecordingEvent) and learner/jobs (JobEvent) on the real router: the
+    learner's puts reach the api, an assist's or a stranger's do not."""
+    api = clients("api")
+    got: dict[str, list[str]] = {KEYS.learner_recordings: [], KEYS.learner_jobs: []}
+    for key, seen in got.items():
+        api.declare_subscriber(key, lambda s, seen=seen: seen.append(_text(s)))
+    learner, assist, stranger = clients("learner"), clients("assist-hd2-1"), clients("stranger")
+    for key, seen in got.items():
+        wait_for(lambda: learner.put(key, b"learner:probe") or seen, 10.0, 0.05,
+                 f"the learner's put on {key} to reach the api")  # fmt: skip
+    rounds = 20
+    for i in range(rounds):
+        for key in got:
+            stranger.put(key, f"stranger:{i}".encode())
+            assist.put(key, f"assist:{i}".encode())
+            learner.put(key, f"learner:{i}".encode())
+        time.sleep(0.001)
+    for key, seen in got.items():
+        wait_for(lambda: f"learner:{rounds - 1}" in seen, 10.0, 0.02, f"the learner's last put on {key}")
+        assert {g.split(":", 1)[0] for g in seen} == {"learner"}, key
+
+
 # -- (e) reading a patient's stream -------------------------------------------------------
 def test_a_stranger_cannot_read_a_devices_state(clients):
     learner, stranger, other_assist = clients("learner"), clients("stranger"), clients("assist-hd2-2")
