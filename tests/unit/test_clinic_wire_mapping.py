@@ -78,3 +78,19 @@ def test_remote_errors():
 def test_a_recording_still_being_stored_is_pending_not_unknown():
     pending = wm.bus_error_of("TimeoutError: the recording of trial 'x' is still being stored; retry shortly")
     assert isinstance(pending, busmod.RecordingPending) and isinstance(pending, busmod.BusTimeout)
+
+
+def test_a_job_event_is_the_status_the_job_op_would_answer():
+    """The learner's JobEvent and its ``job`` op's dict give the session the same end."""
+    from wire.messages import JobEvent
+
+    told = wm.job_ended(JobEvent(seq=1, stamp_ns=2, job_id="j", task="door", state="succeeded",
+                                 version_id="abc"))
+    asked = wm.job_status({"job_id": "j", "state": "succeeded", "progress": 1.0, "message": "v3",
+                           "version": {"version_id": "abc"}})
+    assert (told.job_id, told.state, told.progress, told.model_version, told.error) == (
+        asked.job_id, asked.state, asked.progress, asked.model_version, asked.error)
+    failed = wm.job_ended(JobEvent(seq=2, stamp_ns=3, job_id="k", task="door", state="failed",
+                                   error="too few trials"))
+    asked = wm.job_status({"job_id": "k", "state": "failed", "message": "too few trials", "version": None})
+    assert (failed.state, failed.model_version, failed.error) == (asked.state, asked.model_version, asked.error)
