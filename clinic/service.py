@@ -149,11 +149,7 @@ class SessionService:
             return TrialRepo(conn).for_session(session_id)
 
     def trial(self, trial_id: str) -> dict:
-        with self.db.connect() as conn:
-            row = TrialRepo(conn).get(trial_id)
-        if row is None:
-            raise NotFound(f"trial {trial_id!r} does not exist")
-        return row
+        return self.ctx.trial(trial_id)
 
     # ---------------------------------------------------------------- the parts' methods
     def start_trial(self, session_id: str, kind: sm.TrialKind, body: dict[str, Any]) -> dict:
