@@ -24,27 +24,15 @@ from learner.recording import TrialRecording
 from learner.service import LearnerService
 from rehab.processes import wait_until
 from wire.keys import Keys
-from wire.messages import JobEvent, decode, encode
-from wire.network import NetworkSettings
+from wire.messages import JobEvent, encode
 
 DEVICE = "hd2-1"
 
 
 @pytest.fixture
-def session():
-    s = NetworkSettings(mode="peer", connect=(), insecure=True).open_session()
-    yield s
-    s.close()
-
-
-@pytest.fixture
-def events(session) -> list[JobEvent]:
-    """Every JobEvent published on the session, decoded."""
-    got: list[JobEvent] = []
-    sub = session.declare_subscriber(Keys("rehab").learner_jobs,
-                                     lambda s: got.append(decode(s.payload.to_bytes(), JobEvent)))
-    yield got
-    sub.undeclare()
+def events(published) -> list[JobEvent]:
+    """Every JobEvent published on the session (tests/adapters/conftest.py), decoded."""
+    return published(Keys("rehab").learner_jobs, JobEvent)
 
 
 @pytest.fixture

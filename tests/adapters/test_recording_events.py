@@ -23,28 +23,16 @@ from learner.recording import TrialRecording
 from learner.service import LearnerService
 from rehab.processes import wait_until
 from wire.keys import Keys
-from wire.messages import RecordingEvent, SessionEvent, decode, encode
-from wire.network import NetworkSettings
+from wire.messages import RecordingEvent, SessionEvent, encode
 
 DEVICE, STARTED_NS = "hd2-1", 1_700_000_000_123_000_000
 UID = wm.learner_uid(DEVICE, 3, STARTED_NS)
 
 
 @pytest.fixture
-def session():
-    s = NetworkSettings(mode="peer", connect=(), insecure=True).open_session()
-    yield s
-    s.close()
-
-
-@pytest.fixture
-def events(session) -> list[RecordingEvent]:
-    """Every RecordingEvent published on the session, decoded."""
-    got: list[RecordingEvent] = []
-    sub = session.declare_subscriber(Keys("rehab").learner_recordings,
-                                     lambda s: got.append(decode(s.payload.to_bytes(), RecordingEvent)))
-    yield got
-    sub.undeclare()
+def events(published) -> list[RecordingEvent]:
+    """Every RecordingEvent published on the session (tests/adapters/conftest.py), decoded."""
+    return published(Keys("rehab").learner_recordings, RecordingEvent)
 
 
 def recording(uid: str = UID, n: int = 50, gap: bool = False) -> TrialRecording:
