@@ -82,7 +82,10 @@ class SafetyLimits:
     ramp_time_s: float = 0.008
     # After a trip (or at a trial's start) fresh commands bring the assist back in over this
     # long instead of at once: a network hiccup must not become a jolt at the patient's hand.
-    reengage_time_s: float = 0.050
+    # 20 ms: the full 15 N returns at 750 N/s at most (a quarter of the rate limit), and a trip
+    # of a few lost messages costs half the assist it cost at 50 ms (docs/SAFETY.md, "What a
+    # trip costs"): on a loaded box trips are frequent enough for that to decide a trial.
+    reengage_time_s: float = 0.020
     max_dt_s: float = 0.002  # the longest step any rate integrates over (stalls)
     max_state_lag: int = 20
     # The same bound in time (20 samples at 1 kHz), on the gateway's clock: when each sample was

@@ -130,3 +130,46 @@ def test_estop_latches_damps_and_needs_rearm_and_fresh_command():
 def test_bad_limits_refused(kwargs):
     with pytest.raises(ValueError):
         SafetyLimits(**kwargs)
+
+
+def _assist_lost_to_an_outage(limits: SafetyLimits, outage_ms: int) -> tuple[float, int]:
+    """(ms of full assist lost, watchdog trips) when a 250 Hz command stream (4 ms apart, held
+    12 ms) loses every message sent in ``outage_ms`` ms from t = 200 ms, on 1 kHz cycles."""
+    s, force, lost_ms = Safety(limits), 5.0, 0.0
+    for ms in range(600):
+        t = ms / 1000
+        if ms % 4 == 0 and not 200 <= ms < 200 + outage_ms:
+            s.set_command((force, 0.0, 0.0), ms, 0.012, t)
+        out = s.step(t, ms, ZERO, ZERO, True)
+        if ms >= 150:  # full gain long before the outage
+            lost_ms += (force - out.assist_force_n[0]) / force
+    return lost_ms, s.watchdog_trips
+
+
+@pytest.mark.parametrize("outage_ms", [16, 20, 24, 32, 48, 100])
+def test_a_trip_costs_the_patient_less_assist_than_the_outage_lasted(outage_ms):
+    """The recovery must not cost more than the loss itself: the ramp down (after the 12 ms
+    hold) and the re-engage ramp together take less assist than the outage's length. With the
+    earlier 50 ms re-engage a 16 ms outage cost 22 ms of assist, a 48 ms one 60 ms."""
+    lost_ms, trips = _assist_lost_to_an_outage(SafetyLimits(), outage_ms)
+    assert trips == 1
+    assert 0 < lost_ms < outage_ms
+
+
+def test_two_lost_messages_cost_nothing():
+    lost_ms, trips = _assist_lost_to_an_outage(SafetyLimits(), 8)
+    assert (lost_ms, trips) == (0.0, 0)
+
+
+def test_the_default_re_engage_never_returns_faster_than_a_quarter_of_the_rate_limit():
+    """No jolt on the way back: the re-engage ramp alone brings the largest assist back at
+    max_assist_n / reengage_time_s, well inside the rate limit every command already obeys."""
+    lim = SafetyLimits()
+    assert lim.max_assist_n / lim.reengage_time_s <= lim.max_rate_n_per_s / 4
+    s = Safety(SafetyLimits(max_rate_n_per_s=1e6))
+    run(s, 0.0, 100, 1, command=(15.0, 0.0, 0.0))
+    run(s, 0.100, 30, 101)  # a trip: down to zero
+    back = [a[0] for _, _, a, _ in run(s, 0.130, 40, 131, command=(15.0, 0.0, 0.0))]
+    steps = [b - a for a, b in zip(back, back[1:])]
+    assert max(steps) <= 15.0 * DT / lim.reengage_time_s + 1e-9
+    assert back[-1] == pytest.approx(15.0)

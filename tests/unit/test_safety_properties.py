@@ -42,7 +42,7 @@ events = st.one_of(
     st.tuples(st.just("assist"), st.booleans()),
     st.tuples(st.just("vel"), vec),
     # an assist that keeps answering for tens of ms: the only way a script reaches full gain
-    # (the re-engage ramp takes 50 ms, a command lives 8 ms), so claim 1 is tried at its edge
+    # (the re-engage ramp takes 20 ms, a command lives 8 ms), so claim 1 is tried at its edge
     st.tuples(st.just("drive"), st.tuples(st.floats(-40, 40), st.floats(-40, 40), st.floats(-40, 40)),
               st.integers(20, 90)),
     # the loop stalls (the clock moves, no cycle runs): the next command is first seen by the
