@@ -39,6 +39,13 @@ How the variability enters is ``coupling``:
     neither integral is otherwise driven. Slowly (0.5/s against the 2/s of the recentring
     outside the band): the help is what gets the patient going again, not the therapist's whole
     force, so little of it is given inside the band (docs/METHOD.md, issue 14);
+  - optionally (``held_up_closing_s`` > 0, off by default) a *completion safeguard*: the longer a
+    patient is held up (net time at lateness 1, counted down as fast while they keep within the
+    tolerance), the narrower the dead zone, closing linearly to nothing over ``held_up_closing_s``:
+    a patient persistently behind the therapist's schedule gets the error to the mean closed, the
+    help the band withholds. Under the live loop's watchdog trips the cake's patient-2 drifts off
+    the arc while held up (docs/METHOD.md, session 8); this gives the margin back at a price in
+    the patient's share;
   - the gains are scheduled on ρ = y²/w² (eq. 12 written with e² against Σ², dimensionless):
     ``K = clamp(K0 + K'(ρ − 1), 0, K_max)`` — below K0 inside the band, K0 at its edge, above it
     outside (likewise I and D; K' here has no unit). On the task's error, not the patient's own:
@@ -123,8 +130,9 @@ class AdaptivePidSettings:
     sees, ``lag_tolerance_s`` how far behind the clock the patient's progress may index the
     reference (0: the clock alone), ``late_recentre_per_s`` the recentring rate (1/s) for a
     patient held up — the reference pinned ``lag_tolerance_s`` behind the clock — whether or not
-    their own force is inside the band (0: off). The defaults are the band law on the clock alone
-    (``CLOCK_BAND``: recentring 3/s, forgetting 5/s). Options: ``TIME_BAND`` (issue 14, session 6:
+    their own force is inside the band (0: off), ``held_up_closing_s`` the time held up over which
+    the dead zone closes (0: off; the completion safeguard of the module doc). The defaults are
+    the band law on the clock alone (``CLOCK_BAND``: recentring 3/s, forgetting 5/s). Options: ``TIME_BAND`` (issue 14, session 6:
     a 0.3 s width in time, recentring 2/s, forgetting 20/s, 0.5/s for a patient held up; it meets
     the issue's share and inside-band criteria offline and in one live quick demo, but left the
     cake's patient-2 at 99 % of the cut when the 6 s ran out in 2 of 3 live quick demos, so it is
@@ -142,6 +150,7 @@ class AdaptivePidSettings:
     error_filter_s: float = 0.03
     lag_tolerance_s: float = 0.0
     late_recentre_per_s: float = 0.0
+    held_up_closing_s: float = 0.0
     derivative_filter_s: float = 0.05
     integral_limit_n: float = 8.0
     force_limit_n: float = 12.0
@@ -157,7 +166,8 @@ class AdaptivePidSettings:
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be finite and > 0; got {value!r}")
-        for name in ("leak_per_s", "recentre_per_s", "error_filter_s", "lag_tolerance_s", "late_recentre_per_s"):
+        for name in ("leak_per_s", "recentre_per_s", "error_filter_s", "lag_tolerance_s", "late_recentre_per_s",
+                     "held_up_closing_s"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and ≥ 0; got {value!r}")
@@ -229,6 +239,7 @@ class AdaptivePid:
         self._e_filtered: list[float] | None = None  # band coupling: low-passed patient error, N
         self._d_filtered = [0.0] * self.p  # filtered de/dt, N/s
         self._last_error: list[float] | None = None
+        self._held_up_s = 0.0  # band coupling: how long the patient has been held up without a break, s
 
     def _axis_gains(self, error: float, spread: float) -> tuple[float, float, float]:
         settings = self.settings
@@ -310,6 +321,13 @@ class AdaptivePid:
         last, smooth = self._last_error, self._e_filtered
         # a patient held up, the reference pinned at the tolerance behind the clock (module doc)
         late = lateness >= 1.0 and cfg.late_recentre_per_s > 0.0 and cfg.lag_tolerance_s > 0.0
+        # completion safeguard: a patient held up for long has the dead zone close (module doc)
+        # (net time held up: it counts down as fast while the patient keeps within the tolerance,
+        # so the search's 10 ms flicker of the lateness does not restart it)
+        held = self._held_up_s + (dt_s if lateness >= 1.0 and cfg.lag_tolerance_s > 0.0 else -dt_s)
+        self._held_up_s = held if held > 0.0 else 0.0
+        closing = cfg.held_up_closing_s
+        zone_scale = max(0.0, 1.0 - self._held_up_s / closing) if closing > 0.0 else 1.0
         if smooth is None:
             smooth = self._e_filtered = [float(expected_force_n[j]) - float(measured_force_n[j]) for j in range(self.p)]
         forces, errors, beyonds, ks, is_, ds = [], [], [], [], [], []
@@ -323,12 +341,13 @@ class AdaptivePid:
             # which unloads the hand).
             task = error - float(own_output_n[j]) if cooperative else error
             k, i, d = self._axis_gains(task, sigma)
-            beyond = _outside(error, width)
+            zone = width * zone_scale  # the dead zone's half-width: the band, or less once held up long
+            beyond = _outside(error, zone)
             if last is not None and dt_s > 0:
                 self._d_filtered[j] += alpha * ((beyond - last[j]) / dt_s - self._d_filtered[j])
             smooth[j] += beta * (error - smooth[j])
-            residual = _outside(task, width)
-            weight = 1.0 - (task / width) ** 2 if residual == 0.0 and width > 0.0 else 0.0
+            residual = _outside(task, zone)
+            weight = 1.0 - (task / zone) ** 2 if residual == 0.0 and zone > 0.0 else 0.0
             # The patient alone inside the band needs nothing: the slow integral is driven only
             # once the patient's own (smoothed) error is outside the band (fully from one band
             # width beyond its edge), and forgets while it is inside.
@@ -343,7 +362,7 @@ class AdaptivePid:
                 proposed_slow = held_slow + drive * task * dt_s
             else:
                 proposed_slow = held_slow + (slow * task * outside - leak * alone * held_slow) * dt_s
-            unsaturated = self._band_output(proposed + proposed_slow + d * self._d_filtered[j], smooth[j], k, width,
+            unsaturated = self._band_output(proposed + proposed_slow + d * self._d_filtered[j], smooth[j], k, zone,
                                             cooperative)
             # Conditional integration, each integral in the direction it would push.
             high, low = unsaturated > limit, unsaturated < -limit
@@ -352,7 +371,7 @@ class AdaptivePid:
             self._integral[j] = _clip(fast, -i_limit, i_limit)
             self._slow_integral[j] = _clip(slow_part, -i_limit, i_limit)
             output = self._band_output(self._integral[j] + self._slow_integral[j] + d * self._d_filtered[j], smooth[j], k,
-                                       width, cooperative)
+                                       zone, cooperative)
             if output > limit or output < -limit:
                 saturated = True
                 output = limit if output > 0 else -limit

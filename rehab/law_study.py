@@ -245,6 +245,7 @@ def seed_sweep(task_name: str, adaptive: AdaptivePidSettings, n_seeds: int, full
             claims = fixed_gain_comparison([person], {person: pair[0]}, {person: pair[1]})
             share = claims["adaptive_leaves_patient_larger_share_than_fixed"]["by_patient"][person]
             inside = claims["adaptive_assists_less_inside_band_than_fixed"]["by_patient"][person]
+            rough = claims["adaptive_no_rougher_than_fixed"]["by_patient"][person]
             both = share["both_complete"]
             gains.setdefault(person, []).append({
                 "seed": seed, "adaptive": pair[0]["patient_share"] if pair[0]["completed"] else None,
@@ -255,7 +256,8 @@ def seed_sweep(task_name: str, adaptive: AdaptivePidSettings, n_seeds: int, full
                 # the completion margin and what the path cost (None: not through the gateway)
                 "completion_s": [e["completion_time_s"] if e["completed"] else None for e in pair],
                 "score": [e["score"] for e in pair], "watchdog_trips": [e["watchdog_trips"] for e in pair],
-                "path_error_m": [e["path_error_m"] for e in pair]})
+                "path_error_m": [e["path_error_m"] for e in pair],
+                "rough_ratio": rough["ratio"], "rough_holds": bool(rough["holds"])})
     return {"task": task_name, "components": int(model.n_components_), "gains": gains}
 
 
@@ -271,6 +273,8 @@ def _print_sweep(result: dict) -> None:
                    f">= 0.05 on {sum(g >= 0.05 for g in done)}; inside ratio max {max(ratios, default=float('nan')):.3f}; "
                    f"both criteria on {sum(r['holds'] for r in rows)}") if done else "none completed"  # fmt: skip
         print(f"  {person}: {cells}\n    inside: {ratio_cells}\n    {len(done)}/{len(rows)} both completed; {summary}")
+        rough = " ".join("  -   " if r["rough_ratio"] is None else f"{r['rough_ratio']:6.3f}" for r in rows)
+        print(f"    adaptive:fixed assist variation per s: {rough} (no rougher on {sum(r['rough_holds'] for r in rows)})")
         for law, i in (("adaptive", 0), ("fixed", 1)):
             times = " ".join(f"{r['completion_s'][i]:6.2f}" if r["completion_s"][i] is not None
                              else f"s{r['score'][i]:.3f}" for r in rows)  # fmt: skip

@@ -364,6 +364,20 @@ def test_a_patient_held_up_inside_the_band_is_recentred_slowly():
     assert np.abs(run_held_up(replace(HELD_UP, lag_tolerance_s=0.0), lateness=1.0)).max() < 1e-9
 
 
+def test_a_patient_held_up_for_long_has_the_band_close_over_the_closing_time():
+    # the completion safeguard (held_up_closing_s): 0.6 N short inside the ±1 N band, held up
+    # (lateness 1), the dead zone narrows to nothing over 1 s, and the law then closes the
+    # shortfall as it would outside the band; without it (0, the default) nothing is added
+    closing = AdaptivePidSettings(lag_tolerance_s=0.3, held_up_closing_s=1.0)
+    assert np.abs(run_held_up(replace(closing, held_up_closing_s=0.0), lateness=1.0)).max() < 1e-9
+    assert np.abs(run_held_up(closing, lateness=0.99)).max() < 1e-9  # late, within the tolerance
+    held = run_held_up(closing, lateness=1.0, seconds=4.0)
+    assert np.abs(held[:int(0.35 / DT)]).max() < 1e-9  # the zone still wider than the shortfall
+    assert held[int(1.0 / DT)] > 0.1
+    assert held[-1] == pytest.approx(0.6, abs=0.05)
+    assert np.abs(np.diff(held)).max() < 0.01  # no step
+
+
 def test_help_given_to_a_patient_held_up_is_forgotten_once_on_schedule():
     pid = AdaptivePid(HELD_UP, p=1)
     own = 0.0
