@@ -132,12 +132,14 @@ class AdaptivePidSettings:
     patient held up — the reference pinned ``lag_tolerance_s`` behind the clock — whether or not
     their own force is inside the band (0: off), ``held_up_closing_s`` the time held up over which
     the dead zone closes (0: off; the completion safeguard of the module doc). The defaults are
-    the band law on the clock alone (``CLOCK_BAND``: recentring 3/s, forgetting 5/s). Options: ``TIME_BAND`` (issue 14, session 6:
-    a 0.3 s width in time, recentring 2/s, forgetting 20/s, 0.5/s for a patient held up; it meets
-    the issue's share and inside-band criteria offline and in one live quick demo, but left the
-    cake's patient-2 at 99 % of the cut when the 6 s ran out in 2 of 3 live quick demos, so it is
-    not the default: docs/METHOD.md) and ``PROGRESS_BAND`` (0.5 s, 1.5/s: it left a door patient
-    without help on a wide, K = 2, door band); the printed law is ``coupling="gains"``.
+    the band law on the clock alone (``CLOCK_BAND``: recentring 3/s, forgetting 5/s). Options:
+    ``TIME_BAND`` (issue 14, session 6: a 0.3 s width in time, recentring 2/s, forgetting 20/s,
+    0.5/s for a patient held up; it meets the issue's share and inside-band criteria offline and
+    in one live quick demo, but left the cake's patient-2 at 99 % of the cut when the 6 s ran out
+    in 2 of 3 live quick demos — past the arc's 12 mm tolerance, by the offline trip model of
+    session 8 — so it is not the default: docs/METHOD.md) and ``PROGRESS_BAND`` (0.5 s, 1.5/s:
+    it left a door patient without help on a wide, K = 2, door band); the printed law is
+    ``coupling="gains"``.
     """
 
     gains: PidGains = field(default_factory=PidGains)
