@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gateway.errors import TrialError
+from gateway.safety import SafetyLimits
 from wire.keys import validate_id
 from wire.messages import SessionEvent, TrialRecord
 from wire.state_batch import COLUMNS, ROW
@@ -168,7 +169,8 @@ _FLAGS_COLUMN = COLUMNS.index("flags")
 
 
 def assist_measures(rows: np.ndarray, rate_hz: float = 1000.0, window_s: float = 0.020,
-                    floor_n: float = 1.0, fall_to: float = 0.2) -> dict:
+                    floor_n: float = 1.0, fall_to: float = 0.2,
+                    recovery_s: float = SafetyLimits().reengage_time_s) -> dict:  # fmt: skip
     """How continuous the assistance was over a trial's record ``rows`` (n, len(COLUMNS)):
 
     * ``watchdog_trips`` — cycles where the WATCHDOG flag rose (commands stopped or went stale);
@@ -177,18 +179,31 @@ def assist_measures(rows: np.ndarray, rate_hz: float = 1000.0, window_s: float =
       each counted once, at its start;
     * ``watchdog_dropouts`` — those of the dropouts during which the watchdog acted (the
       network's share: commands late or lost); the others are the control law's own;
-    * ``max_assist_step_n`` — the largest change of the assist vector between two samples, N.
+    * ``max_assist_step_n`` — the largest change of the assist vector between two samples, N;
+    * ``law_assist_variation_n_per_s`` — how much the assist moved per second (the sum of its
+      steps' sizes over the trial's duration), leaving out every step the watchdog took: while
+      its flag is up and for ``recovery_s`` (the re-engage ramp) after. What the control law
+      itself did to the hand: a trip moves the assist down and back up by the whole force, and
+      the adaptive and fixed trials of a patient run minutes apart, on whatever load the host
+      has then — counted in, the comparison of two laws measures the host.
     """
     n = rows.shape[0]
     if n < 2:
         return {"watchdog_trips": 0, "assist_dropouts": 0, "watchdog_dropouts": 0,
-                "max_assist_step_n": 0.0}
+                "max_assist_step_n": 0.0, "law_assist_variation_n_per_s": 0.0}
     flags = rows[:, _FLAGS_COLUMN].astype(np.int64)
     tripped = (flags & _WATCHDOG_BIT) != 0
     trips = int(np.count_nonzero(tripped[1:] & ~tripped[:-1]))
     assist = rows[:, _ASSIST_COLUMNS]
     norm = np.linalg.norm(assist, axis=1)
-    step = float(np.linalg.norm(np.diff(assist, axis=0), axis=1).max())
+    steps = np.linalg.norm(np.diff(assist, axis=0), axis=1)
+    step = float(steps.max())
+    # step k (sample k to k + 1) is the watchdog's if its flag is up at k + 1 or was within the
+    # re-engage ramp before it
+    r = max(0, int(math.ceil(recovery_s * rate_hz - 1e-9)))
+    recent = np.concatenate([np.zeros(r, dtype=bool), tripped[1:]])
+    watchdogs = np.lib.stride_tricks.sliding_window_view(recent, r + 1).any(axis=1)
+    law_variation = float(steps[~watchdogs].sum() * rate_hz / (n - 1))
     w = max(1, int(round(window_s * rate_hz)))
     padded = np.concatenate([norm, np.full(w, np.inf)])
     ahead = np.lib.stride_tricks.sliding_window_view(padded[1:], w)[:n].min(axis=1)
@@ -199,7 +214,7 @@ def assist_measures(rows: np.ndarray, rate_hz: float = 1000.0, window_s: float =
     by_watchdog = np.lib.stride_tricks.sliding_window_view(flagged[1:], w)[:n].any(axis=1)
     return {"watchdog_trips": trips, "assist_dropouts": int(np.count_nonzero(starts)),
             "watchdog_dropouts": int(np.count_nonzero(starts & by_watchdog)),
-            "max_assist_step_n": step}
+            "max_assist_step_n": step, "law_assist_variation_n_per_s": law_variation}
 
 
 def _number(value) -> bool:

@@ -107,7 +107,8 @@ def trial_entry(person: str, assist: bool, trial: dict, samples: dict | None, pr
                 "assist_variation_n_per_s"):
         entry[key] = from_series.get(key)
     # continuity of the assistance, from the gateway's own 1 kHz record (gateway.trials)
-    for key in ("watchdog_trips", "assist_dropouts", "watchdog_dropouts", "max_assist_step_n"):
+    for key in ("watchdog_trips", "assist_dropouts", "watchdog_dropouts", "max_assist_step_n",
+                "law_assist_variation_n_per_s"):
         value = metrics.get(key)
         entry[key] = value if isinstance(value, (int, float)) else None
     return entry
@@ -187,6 +188,11 @@ def task_claims(trials: list[dict], sweep: list[dict]) -> dict:
     return claims
 
 
+def _number(value) -> bool:
+    """A finite int or float, not a bool."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def _ratio(a, b) -> float | None:
     return None if a is None or b is None or b <= 0 else a / b
 
@@ -212,9 +218,16 @@ def fixed_gain_comparison(patients: list[str], adaptive: dict, fixed: dict) -> d
         inside[p] = {"both_complete": both, "adaptive_inside_band_n": a.get("mean_assist_inside_band_n"),
                      "fixed_inside_band_n": f.get("mean_assist_inside_band_n"), "ratio": ratio,
                      "holds": both and ratio is not None and ratio <= INSIDE_BAND_RATIO}
-        variation = _ratio(a.get("assist_variation_n_per_s"), f.get("assist_variation_n_per_s"))
-        rough[p] = {"adaptive_variation_n_per_s": a.get("assist_variation_n_per_s"),
-                    "fixed_variation_n_per_s": f.get("assist_variation_n_per_s"), "ratio": variation,
+        # The law's own movement when the gateway's record gives it (the watchdog's trips and
+        # re-engage ramps left out: gateway.trials.assist_measures), else the 100 Hz series'.
+        measure = "law_assist_variation_n_per_s" if _number(a.get("law_assist_variation_n_per_s")) \
+            and _number(f.get("law_assist_variation_n_per_s")) else "assist_variation_n_per_s"  # fmt: skip
+        variation = _ratio(a.get(measure), f.get(measure))
+        rough[p] = {"measure": measure, "adaptive_variation_n_per_s": a.get(measure),
+                    "fixed_variation_n_per_s": f.get(measure), "ratio": variation,
+                    "ratio_with_the_watchdog": _ratio(a.get("assist_variation_n_per_s"),
+                                                      f.get("assist_variation_n_per_s")),
+                    "adaptive_watchdog_trips": a.get("watchdog_trips"), "fixed_watchdog_trips": f.get("watchdog_trips"),
                     "adaptive_max_assist_step_n": a.get("max_assist_step_n"),
                     "fixed_max_assist_step_n": f.get("max_assist_step_n"),
                     "holds": variation is not None and variation <= ROUGHNESS_RATIO}
@@ -228,7 +241,8 @@ def fixed_gain_comparison(patients: list[str], adaptive: dict, fixed: dict) -> d
             "by_patient": inside},
         "adaptive_no_rougher_than_fixed": {
             "holds": all(v["holds"] for v in rough.values()),
-            "criterion": f"adaptive/fixed assist variation per second <= {ROUGHNESS_RATIO}", "by_patient": rough},
+            "criterion": f"adaptive/fixed variation per second of the law's assist (the watchdog's trips and "
+                         f"re-engage ramps left out) <= {ROUGHNESS_RATIO}", "by_patient": rough},
     }
 
 
