@@ -225,8 +225,8 @@ def fixed_gain_comparison(patients: list[str], adaptive: dict, fixed: dict) -> d
         variation = _ratio(a.get(measure), f.get(measure))
         rough[p] = {"measure": measure, "adaptive_variation_n_per_s": a.get(measure),
                     "fixed_variation_n_per_s": f.get(measure), "ratio": variation,
-                    "ratio_with_the_watchdog": _ratio(a.get("assist_variation_n_per_s"),
-                                                      f.get("assist_variation_n_per_s")),
+                    "series_ratio": _ratio(a.get("assist_variation_n_per_s"),  # 100 Hz, trips included
+                                           f.get("assist_variation_n_per_s")),
                     "adaptive_watchdog_trips": a.get("watchdog_trips"), "fixed_watchdog_trips": f.get("watchdog_trips"),
                     "adaptive_max_assist_step_n": a.get("max_assist_step_n"),
                     "fixed_max_assist_step_n": f.get("max_assist_step_n"),

@@ -85,7 +85,7 @@ def test_adaptive_must_be_no_rougher_than_fixed():
 def test_roughness_is_the_laws_own_when_the_record_gives_it():
     """Two laws compared on the assist they commanded, not on the watchdog's trips: the fixed
     trial ran on a quiet host, the adaptive one on a loaded one (its record's variation with the
-    trips is 3x, without them 0.9x)."""
+    trips is 3x (the 100 Hz series), without them 0.9x)."""
     rough = "adaptive_no_rougher_than_fixed"
     a = {"person": "patient-1", "assist": True, "controller": "adaptive", "completed": True, "patient_share": 0.7,
          "mean_assist_n": 1.0, "mean_assist_inside_band_n": 0.01, "assist_variation_n_per_s": 3.0,
@@ -95,7 +95,7 @@ def test_roughness_is_the_laws_own_when_the_record_gives_it():
     verdict = fixed_gain_comparison(["patient-1"], {"patient-1": a}, {"patient-1": f})[rough]
     by = verdict["by_patient"]["patient-1"]
     assert verdict["holds"] and by["measure"] == "law_assist_variation_n_per_s"
-    assert by["ratio"] == pytest.approx(0.9) and by["ratio_with_the_watchdog"] == pytest.approx(3.0)
+    assert by["ratio"] == pytest.approx(0.9) and by["series_ratio"] == pytest.approx(3.0)
     assert (by["adaptive_watchdog_trips"], by["fixed_watchdog_trips"]) == (12, 1)
     # the law itself rougher: does not hold, whatever the trips
     worse = fixed_gain_comparison(["patient-1"], {"patient-1": {**a, "law_assist_variation_n_per_s": 1.6}},
