@@ -44,7 +44,7 @@ How the variability enters is ``coupling``:
     tolerance), the narrower the dead zone, closing linearly to nothing over ``held_up_closing_s``:
     a patient persistently behind the therapist's schedule gets the error to the mean closed, the
     help the band withholds. Under the live loop's watchdog trips the cake's patient-2 drifts off
-    the arc while held up (docs/METHOD.md, session 8); this gives the margin back at a price in
+    the arc while held up (docs/METHOD.md, session 7); this gives the margin back at a price in
     the patient's share;
   - the gains are scheduled on ρ = y²/w² (eq. 12 written with e² against Σ², dimensionless):
     ``K = clamp(K0 + K'(ρ − 1), 0, K_max)`` — below K0 inside the band, K0 at its edge, above it
@@ -137,7 +137,7 @@ class AdaptivePidSettings:
     0.5/s for a patient held up; it meets the issue's share and inside-band criteria offline and
     in one live quick demo, but left the cake's patient-2 at 99 % of the cut when the 6 s ran out
     in 2 of 3 live quick demos — past the arc's 12 mm tolerance, by the offline trip model of
-    session 8 — so it is not the default: docs/METHOD.md) and ``PROGRESS_BAND`` (0.5 s, 1.5/s:
+    session 7 — so it is not the default: docs/METHOD.md) and ``PROGRESS_BAND`` (0.5 s, 1.5/s:
     it left a door patient without help on a wide, K = 2, door band); the printed law is
     ``coupling="gains"``.
     """
