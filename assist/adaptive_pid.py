@@ -32,6 +32,15 @@ How the variability enters is ``coupling``:
     patient a little behind the therapist's schedule is compared with where they are, not
     pushed toward where the therapist already was (on the cake that push pointed the knife
     along the therapist's later tangent, off the arc);
+  - optionally the vertical axis has a width in time of its own (``vertical_lag_tolerance_s`` > 0,
+    off in every named law): z's reference is read at the patient's progress up to that long
+    behind the clock, by a second progress clock, the other axes' at ``lag_tolerance_s``. Lag on
+    a straight, one-axis motion (the knife's lowering, before the arc) only delays it, while lag
+    around the arc cuts its corner: the patient's hand leads along the chord and the stiff
+    springs of an uneven arm pull the knife off the arc. On the full cake model the z band in the
+    cut is 0.006 N wide, so the law and the fixed gains give the same z help there and patient-1's
+    gain over them is made in the lowering (docs/METHOD.md, issue 14, session 8, the full cake).
+    Whether a patient is held up (below) stays the main clock's;
   - a patient *held up* — further behind than the tolerance, so that the reference runs pinned
     at ``lag_tolerance_s`` behind the clock — is recentred at ``late_recentre_per_s`` even while
     their own force is inside the band, and that help is not forgotten while it lasts: on a wide
@@ -131,7 +140,9 @@ class AdaptivePidSettings:
     reference (0: the clock alone), ``late_recentre_per_s`` the recentring rate (1/s) for a
     patient held up — the reference pinned ``lag_tolerance_s`` behind the clock — whether or not
     their own force is inside the band (0: off), ``held_up_closing_s`` the time held up over which
-    the dead zone closes (0: off; the completion safeguard of the module doc). The defaults are
+    the dead zone closes (0: off; the completion safeguard of the module doc),
+    ``vertical_lag_tolerance_s`` the tolerance in time of the device's vertical (z) axis alone (0:
+    the same clock as the other axes; module doc; ``assist.controller`` applies it). The defaults are
     the band law on the clock alone (``CLOCK_BAND``: recentring 3/s, forgetting 5/s). Options:
     ``TIME_BAND`` (issue 14, session 6: a 0.3 s width in time, recentring 2/s, forgetting 20/s,
     0.5/s for a patient held up; it meets the issue's share and inside-band criteria offline and
@@ -153,6 +164,7 @@ class AdaptivePidSettings:
     lag_tolerance_s: float = 0.0
     late_recentre_per_s: float = 0.0
     held_up_closing_s: float = 0.0
+    vertical_lag_tolerance_s: float = 0.0
     derivative_filter_s: float = 0.05
     integral_limit_n: float = 8.0
     force_limit_n: float = 12.0
@@ -169,7 +181,7 @@ class AdaptivePidSettings:
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be finite and > 0; got {value!r}")
         for name in ("leak_per_s", "recentre_per_s", "error_filter_s", "lag_tolerance_s", "late_recentre_per_s",
-                     "held_up_closing_s"):
+                     "held_up_closing_s", "vertical_lag_tolerance_s"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and ≥ 0; got {value!r}")

@@ -48,6 +48,7 @@ from wire.state_batch import COLUMNS
 __all__ = ["AssistFlag", "AssistLaw", "AssistOutput", "AssistController", "ForceModel", "PreparedModel"]
 
 DEVICE_AXES = 3
+_VERTICAL = 2  # the device's z axis: the knife's depth on the cake
 # Where each quantity starts in a device row (wire.state_batch.COLUMNS; the core reads the row
 # the gateway records and streams, with no other representation between them).
 _ROW = len(COLUMNS)
@@ -194,6 +195,8 @@ class AssistController:
         self._prepared: PreparedModel | None = None
         self._pid: AdaptivePid | None = None
         self._progress: ProgressClock | None = None  # band law: the reference's time (see adaptive_pid)
+        self._vertical: ProgressClock | None = None  # band law: the vertical axis's own, if it has one
+        self._vertical_ix: int | None = None  # where the vertical axis is among the model's axes
         self._trial_id = 0
         self._assist_enabled = False
         self._last_trial_time_s: float | None = None
@@ -214,16 +217,24 @@ class AssistController:
         if self._pid is None or self._pid.p != len(prepared.axes):
             self._pid = AdaptivePid(self.settings, len(prepared.axes))
         self._prepared = prepared
-        lag = self.settings.lag_tolerance_s if self.settings.uses_band and self.law.reference == "time" else 0.0
+        by_progress = self.settings.uses_band and self.law.reference == "time"
+        lag = self.settings.lag_tolerance_s if by_progress else 0.0
         previous, self._progress = self._progress, prepared.progress_clock(lag)
         if previous is not None and self._progress is not None and self._trial_id:
             self._progress.reset(previous.progress_s)  # a new model mid-trial: keep the patient's progress
+        vertical = self.settings.vertical_lag_tolerance_s if by_progress and _VERTICAL in prepared.axes else 0.0
+        previous, self._vertical = self._vertical, prepared.progress_clock(vertical)
+        self._vertical_ix = prepared.axes.index(_VERTICAL) if self._vertical is not None else None
+        if previous is not None and self._vertical is not None and self._trial_id:
+            self._vertical.reset(previous.progress_s)
 
     def clear_model(self) -> None:
         """Forget the model (e.g. a trial of a task that has none): zero force, ``NO_MODEL``."""
         self._prepared = None
         self._pid = None
         self._progress = None
+        self._vertical = None
+        self._vertical_ix = None
 
     def start_trial(self, trial_id: int, assist_enabled: bool) -> None:
         """Begin a trial: assistance starts from a clean integral and derivative."""
@@ -234,6 +245,8 @@ class AssistController:
             self._pid.reset()
         if self._progress is not None:
             self._progress.reset()
+        if self._vertical is not None:
+            self._vertical.reset()
 
     def end_trial(self) -> None:
         self._trial_id = 0
@@ -311,6 +324,12 @@ class AssistController:
         progress = self._progress
         at = trial_time_s if progress is None else progress.time(trial_time_s, hand)
         mean, sigma = prepared.reference(hand, at, self.law.reference == "time")
+        vertical = self._vertical
+        if vertical is not None:  # the vertical axis read at its own progress (adaptive_pid's module doc)
+            j = self._vertical_ix
+            mean_z, sigma_z = prepared.reference(hand, vertical.time(trial_time_s, hand), True)
+            mean, sigma = list(mean), list(sigma)  # the table's own rows are never written
+            mean[j], sigma[j] = mean_z[j], sigma_z[j]
         if not _finite_list(mean) or not _finite_list(sigma):
             pid.reset()
             return AssistOutput(_ZERO, AssistFlag.BAD_INPUT)

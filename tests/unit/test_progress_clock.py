@@ -131,3 +131,47 @@ def test_only_the_band_law_reads_the_reference_at_the_patients_progress():
             t = k * 1e-3
             out = ctl.step(1, t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         assert out.expected_force_n[0] == pytest.approx(clock_mean(t - lag), abs=1e-9), settings
+
+
+def test_the_vertical_axis_can_have_a_width_in_time_of_its_own():
+    """With ``vertical_lag_tolerance_s`` the z axis's reference is read by a clock of its own (a
+    patient stalled at the start of the lowering: exactly that long behind), the other axes' at ``lag_tolerance_s``; off (0),
+    in TIME_BAND, for the fixed gains and on a model without a vertical axis, every axis is read
+    at the one clock."""
+    from dataclasses import replace
+
+    from assist.adaptive_pid import TIME_BAND, AdaptivePidSettings
+    from assist.controller import AssistController, PreparedModel
+    from learner import ImpedanceModel
+    from learner.synthetic import cake_demonstrations, door_demonstrations
+
+    cake = PreparedModel(ImpedanceModel(n_components=3, random_state=0).fit(cake_demonstrations(n_trials=4, seed=0)),
+                         (0, 2), 400.0, 10.0)  # fmt: skip
+    door = PreparedModel(ImpedanceModel(n_components=3, random_state=0).fit(door_demonstrations(seed=0)),
+                         (0,), 200.0, 10.0)  # fmt: skip
+
+    def stalled(settings, prepared, until_s=2.0):  # still lowering: the path runs away from the start
+        ctl = AssistController(settings)
+        ctl.set_model(prepared)
+        ctl.start_trial(1, True)
+        zero = (0.0, 0.0, 0.0)
+        for k in range(int(until_s * 1000)):
+            out = ctl.step(1, k * 1e-3, zero, zero, zero, zero)
+        return k * 1e-3, out
+
+    def at(prepared, t):
+        return prepared.reference([0.0] * len(prepared.axes), t, True)
+
+    own = replace(TIME_BAND, vertical_lag_tolerance_s=0.8)
+    t, out = stalled(own, cake)
+    assert out.expected_force_n[0] == pytest.approx(at(cake, t - 0.3)[0][0], abs=1e-9)  # x: the main clock
+    assert out.expected_force_n[1] == pytest.approx(at(cake, t - 0.8)[0][1], abs=1e-9)  # z: its own
+    assert out.sigma_n[1] == pytest.approx(at(cake, t - 0.8)[1][1], abs=1e-9)
+    assert at(cake, t - 0.8)[0][1] != pytest.approx(at(cake, t - 0.3)[0][1], abs=1e-3)  # the test can tell them apart
+    for settings, lag in ((TIME_BAND, 0.3), (replace(own, adaptive=False), 0.0)):
+        t, out = stalled(settings, cake)
+        assert out.expected_force_n == pytest.approx(at(cake, t - lag)[0], abs=1e-9), settings
+    t, out = stalled(own, door)
+    assert out.expected_force_n[0] == pytest.approx(at(door, t - 0.3)[0][0], abs=1e-9)
+    with pytest.raises(ValueError, match="vertical_lag_tolerance_s"):
+        AdaptivePidSettings(vertical_lag_tolerance_s=-0.1)
