@@ -39,7 +39,7 @@ How the variability enters is ``coupling``:
     around the arc cuts its corner: the patient's hand leads along the chord and the stiff
     springs of an uneven arm pull the knife off the arc. On the full cake model the z band in the
     cut is 0.006 N wide, so the law and the fixed gains give the same z help there and patient-1's
-    gain over them is made in the lowering (docs/METHOD.md, issue 14, session 8, the full cake).
+    gain over them is made in the lowering (docs/METHOD.md, issue 14, session 7, the full cake).
     Whether a patient is held up (below) stays the main clock's;
   - a patient *held up* — further behind than the tolerance, so that the reference runs pinned
     at ``lag_tolerance_s`` behind the clock — is recentred at ``late_recentre_per_s`` even while
