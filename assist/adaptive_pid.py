@@ -37,8 +37,8 @@ How the variability enters is ``coupling``:
     behind the clock, by a second progress clock, the other axes' at ``lag_tolerance_s``. Lag on
     a straight, one-axis motion (the knife's lowering, before the arc) only delays it, while lag
     around the arc cuts its corner: the patient's hand leads along the chord and the stiff
-    springs of an uneven arm pull the knife off the arc. On the full cake model the z band in the
-    cut is 0.006 N wide, so the law and the fixed gains give the same z help there and patient-1's
+    springs of an uneven arm pull the knife off the arc. On the cake models the z band in the
+    cut is ±0.003 N (2σ), so the law and the fixed gains give the same z help there and patient-1's
     gain over them is made in the lowering (docs/METHOD.md, issue 14, session 7, the full cake).
     Whether a patient is held up (below) stays the main clock's;
   - a patient *held up* — further behind than the tolerance, so that the reference runs pinned
