@@ -32,8 +32,8 @@ How the variability enters is ``coupling``:
     patient a little behind the therapist's schedule is compared with where they are, not
     pushed toward where the therapist already was (on the cake that push pointed the knife
     along the therapist's later tangent, off the arc);
-  - optionally the vertical axis has a width in time of its own (``vertical_lag_tolerance_s`` > 0,
-    off in every named law): z's reference is read at the patient's progress up to that long
+  - the vertical axis has a width in time of its own (``vertical_lag_tolerance_s``, 0.7 s in the
+    default law since session 7; off in ``TIME_BAND`` and ``PROGRESS_BAND`` as they were measured): z's reference is read at the patient's progress up to that long
     behind the clock, by a second progress clock, the other axes' at ``lag_tolerance_s``. Lag on
     a straight, one-axis motion (the knife's lowering, before the arc) only delays it, while lag
     around the arc cuts its corner: the patient's hand leads along the chord and the stiff
@@ -143,7 +143,10 @@ class AdaptivePidSettings:
     the dead zone closes (0: off; the completion safeguard of the module doc),
     ``vertical_lag_tolerance_s`` the tolerance in time of the device's vertical (z) axis alone (0:
     the same clock as the other axes; module doc; ``assist.controller`` applies it). The defaults are
-    the band law on the clock alone (``CLOCK_BAND``: recentring 3/s, forgetting 5/s). Options:
+    the band law on the clock (``CLOCK_BAND``: recentring 3/s, forgetting 5/s), its vertical axis
+    0.7 s wide in time (issue 14, session 7: quick cake patient-1's gain over the fixed law
+    +0.084 … +0.130 offline and +0.130 live, from −0.004 … +0.045; the knife at depth at 2.30 s,
+    before the arc; completion unchanged, with 10 outages/s too: docs/METHOD.md). Options:
     ``TIME_BAND`` (issue 14, session 6: a 0.3 s width in time, recentring 2/s, forgetting 20/s,
     0.5/s for a patient held up; it meets the issue's share and inside-band criteria offline and
     in one live quick demo, but left the cake's patient-2 at 99 % of the cut when the 6 s ran out
@@ -164,7 +167,7 @@ class AdaptivePidSettings:
     lag_tolerance_s: float = 0.0
     late_recentre_per_s: float = 0.0
     held_up_closing_s: float = 0.0
-    vertical_lag_tolerance_s: float = 0.0
+    vertical_lag_tolerance_s: float = 0.7  # the default law's (class doc); 0: z on the main clock
     derivative_filter_s: float = 0.05
     integral_limit_n: float = 8.0
     force_limit_n: float = 12.0
@@ -192,13 +195,17 @@ class AdaptivePidSettings:
         return self.adaptive and self.coupling == "band"
 
 
-#: The band law with the clock alone: the default (docs/METHOD.md, issue 14).
-CLOCK_BAND = AdaptivePidSettings(leak_per_s=5.0, recentre_per_s=3.0, lag_tolerance_s=0.0, late_recentre_per_s=0.0)
+#: The band law on the clock, the vertical axis 0.7 s wide in time: the default (docs/METHOD.md,
+#: issue 14).
+CLOCK_BAND = AdaptivePidSettings(leak_per_s=5.0, recentre_per_s=3.0, lag_tolerance_s=0.0, late_recentre_per_s=0.0,
+                               vertical_lag_tolerance_s=0.7)
 #: The band law with a 0.3 s width in time and the held-up recentring (issue 14, session 6): an
 #: option until its live completion margin on the cake's patient-2 holds (class doc).
-TIME_BAND = AdaptivePidSettings(leak_per_s=20.0, recentre_per_s=2.0, lag_tolerance_s=0.3, late_recentre_per_s=0.5)
+TIME_BAND = AdaptivePidSettings(leak_per_s=20.0, recentre_per_s=2.0, lag_tolerance_s=0.3, late_recentre_per_s=0.5,
+                              vertical_lag_tolerance_s=0.0)
 #: The band law with a 0.5 s width in time (issue 14; module doc), an option, not the default.
-PROGRESS_BAND = AdaptivePidSettings(leak_per_s=5.0, recentre_per_s=1.5, lag_tolerance_s=0.5, late_recentre_per_s=0.0)
+PROGRESS_BAND = AdaptivePidSettings(leak_per_s=5.0, recentre_per_s=1.5, lag_tolerance_s=0.5, late_recentre_per_s=0.0,
+                                  vertical_lag_tolerance_s=0.0)
 
 
 @dataclass(frozen=True)
