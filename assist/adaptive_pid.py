@@ -142,7 +142,11 @@ class AdaptivePidSettings:
     their own force is inside the band (0: off), ``held_up_closing_s`` the time held up over which
     the dead zone closes (0: off; the completion safeguard of the module doc),
     ``vertical_lag_tolerance_s`` the tolerance in time of the device's vertical (z) axis alone (0:
-    the same clock as the other axes; module doc; ``assist.controller`` applies it). The defaults are
+    the same clock as the other axes; module doc; ``assist.controller`` applies it); ``path_channel_sigmas``
+    the half-width, in the therapist's positional σ, of the path channel beside the force band (0:
+    off; :mod:`assist.path_channel`, applied by ``assist.controller``), ``path_channel_min_m`` its
+    least half-width, ``path_stiffness_n_m`` and ``path_force_limit_n`` its spring beyond the wall
+    and the force it saturates at. The defaults are
     the band law on the clock (``CLOCK_BAND``: recentring 3/s, forgetting 5/s), its vertical axis
     0.7 s wide in time (issue 14, session 7: quick cake patient-1's gain over the fixed law
     +0.084 … +0.130 offline and +0.130 live, from −0.004 … +0.045; the knife at depth at 2.30 s,
@@ -168,6 +172,10 @@ class AdaptivePidSettings:
     late_recentre_per_s: float = 0.0
     held_up_closing_s: float = 0.0
     vertical_lag_tolerance_s: float = 0.7  # the default law's (class doc); 0: z on the main clock
+    path_channel_sigmas: float = 0.0
+    path_channel_min_m: float = 0.0
+    path_stiffness_n_m: float = 200.0
+    path_force_limit_n: float = 3.0
     derivative_filter_s: float = 0.05
     integral_limit_n: float = 8.0
     force_limit_n: float = 12.0
@@ -184,7 +192,8 @@ class AdaptivePidSettings:
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be finite and > 0; got {value!r}")
         for name in ("leak_per_s", "recentre_per_s", "error_filter_s", "lag_tolerance_s", "late_recentre_per_s",
-                     "held_up_closing_s", "vertical_lag_tolerance_s"):
+                     "held_up_closing_s", "vertical_lag_tolerance_s", "path_channel_sigmas", "path_channel_min_m",
+                     "path_stiffness_n_m", "path_force_limit_n"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and ≥ 0; got {value!r}")

@@ -40,6 +40,7 @@ from typing import Protocol
 import numpy as np
 
 from assist.adaptive_pid import AdaptivePid, AdaptivePidSettings
+from assist.path_channel import ChannelShape, PathChannel
 from learner.interaction import HandEstimator
 from learner.time_reference import ProgressClock, TimeReference, TimeTable
 from wire.messages import CommandFlags as AssistFlag
@@ -126,6 +127,13 @@ class PreparedModel:
         path = self._path  # type: ignore[attr-defined]
         return ProgressClock(path, lag_s) if path is not None and lag_s > 0 else None
 
+    def path_channel(self, shape: ChannelShape) -> PathChannel | None:
+        """The band law's path channel on this model's mean device path (None for models without
+        mixture arrays). Built when asked (a few tens of ms), not with every model."""
+        if self._path is None:  # type: ignore[attr-defined]
+            return None
+        return PathChannel.from_model(self.model, self.stiffness_n_m, self.damping_n_s_m, shape)
+
     @property
     def index(self) -> tuple[int, ...]:
         return self._ix  # type: ignore[attr-defined]
@@ -197,6 +205,7 @@ class AssistController:
         self._progress: ProgressClock | None = None  # band law: the reference's time (see adaptive_pid)
         self._vertical: ProgressClock | None = None  # band law: the vertical axis's own, if it has one
         self._vertical_ix: int | None = None  # where the vertical axis is among the model's axes
+        self._channel: PathChannel | None = None  # band law: the path channel (assist.path_channel), opt-in
         self._trial_id = 0
         self._assist_enabled = False
         self._last_trial_time_s: float | None = None
@@ -227,6 +236,10 @@ class AssistController:
         self._vertical_ix = prepared.axes.index(_VERTICAL) if self._vertical is not None else None
         if previous is not None and self._vertical is not None and self._trial_id:
             self._vertical.reset(previous.progress_s)
+        cfg = self.settings
+        self._channel = prepared.path_channel(ChannelShape(
+            cfg.path_channel_sigmas, cfg.path_channel_min_m, cfg.path_stiffness_n_m, cfg.path_force_limit_n,
+        )) if cfg.uses_band and cfg.path_channel_sigmas > 0 else None  # fmt: skip
 
     def clear_model(self) -> None:
         """Forget the model (e.g. a trial of a task that has none): zero force, ``NO_MODEL``."""
@@ -235,6 +248,7 @@ class AssistController:
         self._progress = None
         self._vertical = None
         self._vertical_ix = None
+        self._channel = None
 
     def start_trial(self, trial_id: int, assist_enabled: bool) -> None:
         """Begin a trial: assistance starts from a clean integral and derivative."""
@@ -343,11 +357,20 @@ class AssistController:
         spread = sigma if self.settings.form == "sigma" else [s * s for s in sigma]
         own = [v[b + _ASSIST + a] for a in ix] if self.law.error == "cooperative" and has_applied else None
         terms = pid.step(mean, measured, spread, dt, own, 0.0 if progress is None else progress.lateness)
-        flags = AssistFlag.SATURATED if terms.saturated else AssistFlag.NONE
+        forces, saturated = terms.force_n, terms.saturated
+        if self._channel is not None:
+            # the channel's push toward the therapist's path at the law's reference moment, added
+            # through the law's own force limit (the PID sees it in the assist the device applied)
+            push = self._channel.force(at, [v[b + _POS + a] for a in ix])
+            limit = self.settings.force_limit_n
+            total = [f + c for f, c in zip(forces, push)]
+            forces = [limit if f > limit else (-limit if f < -limit else f) for f in total]
+            saturated = saturated or forces != total
+        flags = AssistFlag.SATURATED if saturated else AssistFlag.NONE
         ramp = self.law.soft_start_s
         fade = 1.0 if trial_time_s >= ramp else trial_time_s / ramp
         out = [0.0, 0.0, 0.0]
-        for a, f in zip(ix, terms.force_n):
+        for a, f in zip(ix, forces):
             out[a] = f * fade
         return AssistOutput((out[0], out[1], out[2]), flags, mean, sigma, patient_error, hand)
 
