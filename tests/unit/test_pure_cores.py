@@ -23,7 +23,7 @@ ESTIMATOR_ONLY = frozenset({"sklearn"})
 
 CORES = [
     "gateway.safety", "gateway.loop", "gateway.schedule", "gateway.commands", "gateway.trials",
-    "assist.controller", "assist.arrival_delay", "assist.adaptive_pid", "assist.model_intake", "assist.performance",
+    "assist.controller", "assist.arrival_delay", "assist.adaptive_pid", "assist.path_channel", "assist.model_intake", "assist.performance",
     "learner.gmr", "learner.gmr_query", "learner.time_reference", "learner.model_profile", "learner.interaction",
     "learner.demonstration", "learner.serialization", "learner.model_package",
     "clinic.state_machine", "clinic.telemetry", "clinic.tasks",
