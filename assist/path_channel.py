@@ -126,7 +126,8 @@ class PathChannel:
         self.shape = shape
         self.t0, self.last = float(t[0]), t.size - 1
         self.inv_step = self.last / float(t[-1] - t[0])
-        self._x = np.asarray(path_m, dtype=float).tolist()
+        self._points = np.asarray(path_m, dtype=float)
+        self._x = self._points.tolist()
         self._v = np.asarray(velocity_m_s, dtype=float).tolist()
         self._cov = np.asarray(covariance_m2, dtype=float).reshape(t.size, -1).tolist()
         self.q = len(self._x[0])
@@ -165,23 +166,42 @@ class PathChannel:
 
         return at(self._x), at(self._v), (at(self._cov) if covariance else None)
 
+    def nearest_moment(self, t: float, position) -> float:
+        """The moment of the path's point nearest ``position`` (q floats) among t ± the window:
+        the nearest row, then the nearest point of the two segments beside it (the distance to
+        a polyline is continuous in the position, whatever the reference time does)."""
+        lo, _ = self._row(t - PROJECTION_WINDOW_S)
+        hi, _ = self._row(t + PROJECTION_WINDOW_S)
+        hi += 1
+        gap = self._points[lo:hi + 1] - np.asarray(position, dtype=float)
+        i = lo + int(np.argmin(np.einsum("ij,ij->i", gap, gap)))
+        best, best_d2 = float(i), math.inf
+        for a in (i - 1, i):
+            if a < lo or a + 1 > hi:
+                continue
+            pa, pb = self._x[a], self._x[a + 1]
+            seg = [b - c for b, c in zip(pb, pa)]
+            rel = [p - c for p, c in zip(position, pa)]
+            length2 = sum(c * c for c in seg)
+            u = min(max(sum(r * c for r, c in zip(rel, seg)) / length2, 0.0), 1.0) if length2 > 0.0 else 0.0
+            d2 = sum((r - u * c) ** 2 for r, c in zip(rel, seg))
+            if d2 < best_d2:
+                best, best_d2 = a + u, d2
+        return self.t0 + best / self.inv_step
+
     def force(self, t: float, position_m) -> list[float]:
         """The channel's force (q floats, N) at reference time ``t`` s for the device position (q).
 
-        The path's point is the one nearest the device near t (two Gauss-Newton steps along the
-        path, each shifting the time by (e·v̄)/(|v̄|² + v_rest²), at most ``PROJECTION_WINDOW_S``
-        from t): the channel is about the distance to the path, and the reference time moves in
-        10 ms jumps (``ProgressClock``'s search) that, compared with a fixed point of the path,
-        would turn a patient's lag along a curved path into steps of the error across it.
+        Measured from the path's point nearest the device near t (:meth:`nearest_moment`): the
+        channel is about the distance to the path, and the reference time moves in jumps
+        (``ProgressClock``'s 10 ms search, up to its whole tolerance at once) that, compared with
+        the path's point at t, would turn a patient's lag along a curved path into steps of the
+        force (a local Gauss-Newton search from t gave a 2.5 N step in one command on the quick
+        cake's patient-2, seed 2506, where the path slows down at the arc's end).
         """
         q, s = self.q, self.shape
         position = [float(p) for p in position_m]
-        moment = t
-        for _ in range(2):
-            x, v, _ = self._at(moment)
-            shift = sum((p - m) * c for p, m, c in zip(position, x, v)) / (sum(c * c for c in v) + REST_SPEED_M_S ** 2)
-            moment = min(max(moment + shift, t - PROJECTION_WINDOW_S), t + PROJECTION_WINDOW_S)
-        x, v, flat = self._at(moment, covariance=True)
+        x, v, flat = self._at(self.nearest_moment(t, position), covariance=True)
         cov = [flat[r * q:(r + 1) * q] for r in range(q)]
         error = [p - m for p, m in zip(position, x)]
         return channel_force(error, v, cov, s.sigmas, s.min_width_m, s.stiffness_n_m, s.force_limit_n)

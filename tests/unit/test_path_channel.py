@@ -151,3 +151,25 @@ def test_settings_reject_a_negative_channel():
         AdaptivePidSettings(path_channel_sigmas=-1.0)
     with pytest.raises(ValueError):
         AdaptivePidSettings(path_stiffness_n_m=math.nan)
+
+
+def test_the_force_has_no_step_where_the_path_slows_to_its_end():
+    # a 60 mm arc that slows to rest (angle 1.6·(1 − e^{−2t})), σ 1 mm, a stiff wall at 2 mm; the
+    # device 9 mm inside the arc and behind; the reference time creeps and jumps 0.3 s (the
+    # progress clock's search; the device stays within the search window of it): the channel's
+    # force moves smoothly with it
+    t = np.linspace(0.0, 3.0, 301)
+    angle, rate = 1.6 * (1 - np.exp(-2 * t)), 3.2 * np.exp(-2 * t)
+    r = 0.06
+    x = np.stack([r * np.cos(angle), r * np.sin(angle)], axis=1)
+    v = np.stack([-r * np.sin(angle) * rate, r * np.cos(angle) * rate], axis=1)
+    channel = PathChannel(t, x, v, np.broadcast_to(np.array(ISO), (t.size, 2, 2)), ChannelShape(2.0, 0.0, 2000.0, 3.0))
+    forces = []
+    for k in range(400):
+        a = 1.44 + 0.0001 * k  # the device creeps along near the arc's slow end, 9 mm inside it
+        position = [(r - 0.009) * math.cos(a), (r - 0.009) * math.sin(a)]
+        reference = 1.25 + 0.0005 * k - (0.3 if (k // 50) % 2 else 0.0)  # within the 0.5 s window
+        forces.append(channel.force(reference, position))
+    forces = np.array(forces)
+    assert np.abs(forces).max() > 2.0  # it pushes (7 mm beyond the wall)
+    assert np.linalg.norm(np.diff(forces, axis=0), axis=1).max() < 0.05
