@@ -4,13 +4,14 @@ The band law withholds force help while the force the task receives is inside th
 force band, and it cannot see how far the hand is off the therapist's path: on the cake the help
 that kept the knife on the arc was the help it withheld (docs/METHOD.md, sessions 7–8). The path
 channel is the virtual tunnel of path control (Duschau-Wicke et al. 2010), its width taken from
-the therapist's own positional variability: around the therapist's mean *device* path x̄(τ) at the
-law's reference moment τ, no positional help while the device is within the channel; beyond its
-wall a spring on the excess, saturating, pushes back toward the path::
+the therapist's own positional variability: around the therapist's mean *device* path x̄, no
+positional help while the device is within the channel; beyond its wall a spring on the excess,
+saturating, pushes back toward the path::
 
-    e   = x − x̄(τ)                                  device position against the therapist's
-    e⊥  = e − (e·v̄) v̄ / (|v̄|² + v_rest²)           the part across the path (v̄ = dx̄/dτ; where
-                                                    the therapist rests the whole error counts)
+    e   = x − x̄(τ*)                                 the device against the path's nearest point,
+                                                    τ* within ±0.5 s of the law's reference time
+    e⊥  = e − (e·v̄) v̄ / (|v̄|² + v_rest²)           the part across the path (v̄ = dx̄/dτ at τ*;
+                                                    where the therapist rests the whole error counts)
     w   = max(k·√(ûᵀ Σ(τ) û), w_min),  û = e⊥/|e⊥|    the channel's half-width in that direction
     F   = −F_max·tanh(K_s·max(|e⊥| − w, 0) / F_max)·û
 
