@@ -359,9 +359,9 @@ class AssistController:
         terms = pid.step(mean, measured, spread, dt, own, 0.0 if progress is None else progress.lateness)
         forces, saturated = terms.force_n, terms.saturated
         if self._channel is not None:
-            # the channel's push toward the therapist's path at the law's reference moment, added
-            # through the law's own force limit (the PID sees it in the assist the device applied)
-            push = self._channel.force(at, [v[b + _POS + a] for a in ix])
+            # the channel's push toward the therapist's path (its nearest point about the clock),
+            # added through the law's own force limit (the PID sees it in the assist applied)
+            push = self._channel.force(trial_time_s, [v[b + _POS + a] for a in ix])
             limit = self.settings.force_limit_n
             total = [f + c for f, c in zip(forces, push)]
             forces = [limit if f > limit else (-limit if f < -limit else f) for f in total]

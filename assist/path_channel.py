@@ -9,7 +9,7 @@ positional help while the device is within the channel; beyond its wall a spring
 saturating, pushes back toward the path::
 
     e   = x − x̄(τ*)                                 the device against the path's nearest point,
-                                                    τ* within ±0.5 s of the law's reference time
+                                                    τ* from 1 s behind the trial clock to 0.5 s ahead
     e⊥  = e − (e·v̄) v̄ / (|v̄|² + v_rest²)           the part across the path (v̄ = dx̄/dτ at τ*;
                                                     where the therapist rests the whole error counts)
     w   = max(k·√(ûᵀ Σ(τ) û), w_min),  û = e⊥/|e⊥|    the channel's half-width in that direction
@@ -46,9 +46,12 @@ __all__ = ["PathChannel", "channel_force", "device_path"]
 #: Below about this speed the therapist's path has no direction to be off: the along-path part of
 #: the error fades in (|v̄|² / (|v̄|² + v_rest²)); the cake cuts at ~40 mm/s, the door opens at ~20.
 REST_SPEED_M_S = 0.005
-#: How far from the law's reference time the channel looks for the path's nearest point, s (a
-#: window, so that a path that comes back near itself is not taken for its later part).
-PROJECTION_WINDOW_S = 0.5
+#: How far behind and ahead of the trial clock the channel looks for the path's nearest point, s:
+#: a window, so that a path that comes back near itself is not taken for its later part; on the
+#: clock, which runs smoothly (the law's reference time jumps, and a window on it gave 1.3–1.7 N
+#: steps in one command where a patient's lag reached its end), and behind it by more than any
+#: of the law's tolerances in time (0.3–0.7 s), so that a lag they allow is not pushed along.
+WINDOW_BEHIND_S, WINDOW_AHEAD_S = 1.0, 0.5
 
 
 def channel_force(error_m, velocity_m_s, covariance_m2, sigmas: float, min_width_m: float,
@@ -168,11 +171,12 @@ class PathChannel:
         return at(self._x), at(self._v), (at(self._cov) if covariance else None)
 
     def nearest_moment(self, t: float, position) -> float:
-        """The moment of the path's point nearest ``position`` (q floats) among t ± the window:
+        """The moment of the path's point nearest ``position`` (q floats) in the window about the
+        clock time t:
         the nearest row, then the nearest point of the two segments beside it (the distance to
         a polyline is continuous in the position, whatever the reference time does)."""
-        lo, _ = self._row(t - PROJECTION_WINDOW_S)
-        hi, _ = self._row(t + PROJECTION_WINDOW_S)
+        lo, _ = self._row(t - WINDOW_BEHIND_S)
+        hi, _ = self._row(t + WINDOW_AHEAD_S)
         hi += 1
         gap = self._points[lo:hi + 1] - np.asarray(position, dtype=float)
         i = lo + int(np.argmin(np.einsum("ij,ij->i", gap, gap)))
@@ -191,14 +195,13 @@ class PathChannel:
         return self.t0 + best / self.inv_step
 
     def force(self, t: float, position_m) -> list[float]:
-        """The channel's force (q floats, N) at reference time ``t`` s for the device position (q).
+        """The channel's force (q floats, N) at trial time ``t`` s for the device position (q).
 
-        Measured from the path's point nearest the device near t (:meth:`nearest_moment`): the
-        channel is about the distance to the path, and the reference time moves in jumps
-        (``ProgressClock``'s 10 ms search, up to its whole tolerance at once) that, compared with
-        the path's point at t, would turn a patient's lag along a curved path into steps of the
-        force (a local Gauss-Newton search from t gave a 2.5 N step in one command on the quick
-        cake's patient-2, seed 2506, where the path slows down at the arc's end).
+        Measured from the path's point nearest the device (:meth:`nearest_moment`): the channel is
+        about the distance to the path, not to where the therapist was at some moment. (A first
+        version took two Gauss-Newton steps along the path from the law's reference time, which
+        jumps with ``ProgressClock``'s search: a 2.5 N step in one command on the quick cake's
+        patient-2, seed 2506, where the path slows at the arc's end.)
         """
         q, s = self.q, self.shape
         position = [float(p) for p in position_m]

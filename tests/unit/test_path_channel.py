@@ -168,7 +168,7 @@ def test_the_force_has_no_step_where_the_path_slows_to_its_end():
     for k in range(400):
         a = 1.44 + 0.0001 * k  # the device creeps along near the arc's slow end, 9 mm inside it
         position = [(r - 0.009) * math.cos(a), (r - 0.009) * math.sin(a)]
-        reference = 1.25 + 0.0005 * k - (0.3 if (k // 50) % 2 else 0.0)  # within the 0.5 s window
+        reference = 1.25 + 0.0005 * k - (0.3 if (k // 50) % 2 else 0.0)  # the device within the search window
         forces.append(channel.force(reference, position))
     forces = np.array(forces)
     assert np.abs(forces).max() > 2.0  # it pushes (7 mm beyond the wall)
