@@ -129,7 +129,8 @@ class PreparedModel:
 
     def path_channel(self, shape: ChannelShape) -> PathChannel | None:
         """The band law's path channel on this model's mean device path (None for models without
-        mixture arrays). Built when asked (a few tens of ms), not with every model."""
+        mixture arrays). Built when asked (0.3–0.6 s in Python on the quick models), not with every
+        model; its per-sample search makes it an offline study option so far (docs/METHOD.md)."""
         if self._path is None:  # type: ignore[attr-defined]
             return None
         return PathChannel.from_model(self.model, self.stiffness_n_m, self.damping_n_s_m, shape)

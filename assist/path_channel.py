@@ -31,6 +31,9 @@ pushed by −E[r | t]: integrated once when the model arrives (:func:`device_pat
 is Cov[h | t], the therapist's positional spread as the model holds it (that of h, not of x: the
 force's spread enters it through Γ⁻¹; ``w_min`` floors it where the demonstrations all but agree).
 
+Cost: the nearest-point search is a NumPy row search per sample (0.6–0.7 ms on a loaded 2-core
+host), too slow for the live 1 kHz loop as it stands; offline it is the law study's option.
+
 Pure: no clock, no I/O.
 """
 
