@@ -219,7 +219,8 @@ class GatewayCore:
         log = self.trials.current
         if log is None:
             return None
-        metrics = {**self._evaluate(log), **assist_measures(log.view(), self.rate_hz)}
+        metrics = {**self._evaluate(log), **assist_measures(log.view(), self.rate_hz,
+                                                            recovery_s=self.safety.limits.reengage_time_s)}
         self.trials.finish(reason, metrics)
         self._flush()  # the trial's last samples reach the wire before its end event
         self._event("trial_ended", log)
