@@ -70,13 +70,13 @@ class TrialParams:
             raise TrialError(str(exc)) from None
         if not isinstance(self.phase, str) or self.phase not in SessionEvent.PHASES:
             raise TrialError(f"phase {self.phase!r} must be one of {SessionEvent.PHASES}")
-        if self.duration_s is not None and not (_number(self.duration_s)
+        if self.duration_s is not None and not (finite_number(self.duration_s)
                                                 and 0 < self.duration_s <= 600):  # fmt: skip
             raise TrialError(f"duration_s={self.duration_s!r} must be a number in (0, 600]")
-        if self.impairment is not None and not (_number(self.impairment)
+        if self.impairment is not None and not (finite_number(self.impairment)
                                                 and 0.0 <= self.impairment <= 1.0):  # fmt: skip
             raise TrialError(f"impairment={self.impairment!r} must be a number in [0, 1]")
-        if not (_number(self.fatigue_rate_per_s) and self.fatigue_rate_per_s >= 0):
+        if not (finite_number(self.fatigue_rate_per_s) and self.fatigue_rate_per_s >= 0):
             raise TrialError(f"fatigue={self.fatigue_rate_per_s!r} must be a finite number >= 0")
         if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int)
                                       or not 0 <= self.seed < 2**63):  # fmt: skip
@@ -217,7 +217,7 @@ def assist_measures(rows: np.ndarray, rate_hz: float = 1000.0, window_s: float =
             "max_assist_step_n": step, "law_assist_variation_n_per_s": law_variation}
 
 
-def _number(value) -> bool:
+def finite_number(value) -> bool:
     """A finite int or float, not a bool."""
     return (isinstance(value, (int, float)) and not isinstance(value, bool)
             and math.isfinite(value))  # fmt: skip

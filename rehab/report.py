@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from gateway.trials import finite_number
 from wire.tasks import DEFAULT_CONTROLLER, FIXED_GAIN_CONTROLLER
 
 __all__ = ["band_at", "trial_entry", "task_claims", "fixed_gain_comparison", "write_report"]
@@ -188,11 +189,6 @@ def task_claims(trials: list[dict], sweep: list[dict]) -> dict:
     return claims
 
 
-def _number(value) -> bool:
-    """A finite int or float, not a bool."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def _ratio(a, b) -> float | None:
     return None if a is None or b is None or b <= 0 else a / b
 
@@ -220,8 +216,8 @@ def fixed_gain_comparison(patients: list[str], adaptive: dict, fixed: dict) -> d
                      "holds": both and ratio is not None and ratio <= INSIDE_BAND_RATIO}
         # The law's own movement when the gateway's record gives it (the watchdog's trips and
         # re-engage ramps left out: gateway.trials.assist_measures), else the 100 Hz series'.
-        measure = "law_assist_variation_n_per_s" if _number(a.get("law_assist_variation_n_per_s")) \
-            and _number(f.get("law_assist_variation_n_per_s")) else "assist_variation_n_per_s"  # fmt: skip
+        measure = "law_assist_variation_n_per_s" if finite_number(a.get("law_assist_variation_n_per_s")) \
+            and finite_number(f.get("law_assist_variation_n_per_s")) else "assist_variation_n_per_s"  # fmt: skip
         variation = _ratio(a.get(measure), f.get(measure))
         rough[p] = {"measure": measure, "adaptive_variation_n_per_s": a.get(measure),
                     "fixed_variation_n_per_s": f.get(measure), "ratio": variation,
