@@ -70,12 +70,17 @@ def fit_model(task_name: str, plan: tuple, components: int | None = None) -> tup
 
 
 def run_trial(task, prepared, person: str | None, seed: int, assist: bool, settings: AdaptivePidSettings,
-              impairment: float | None = None, batch: int = 4, delay: int = 1, loss: LinkLoss | None = None):  # fmt: skip
+              impairment: float | None = None, batch: int = 4, delay: int = 1, loss: LinkLoss | None = None,
+              reshape=None):  # fmt: skip
     """One reproduction trial: (TrialRecord, performance summary, safety flags per sample or None).
 
     ``loss`` None: the command goes straight to the hand a stream period late (no safety layer);
     a :class:`rehab.hand_path.LinkLoss` (``NO_LOSS`` for none): through the gateway's safety,
-    on a link that loses what is sent during its outages (``rehab.hand_path``)."""
+    on a link that loses what is sent during its outages (``rehab.hand_path``). ``reshape``
+    (direct path only): ``(time_s, command, position_m) -> command`` rewrites each command before
+    it is sent (``rehab.headroom``'s patterns)."""
+    if reshape is not None and loss is not None:
+        raise ValueError("reshape is for the direct path (loss None)")
     if loss is not None:
         return _run_gateway_trial(task, prepared, person, seed, assist, settings, impairment, batch, delay, loss)
     controller = AssistController(settings, AssistLaw())
@@ -95,7 +100,7 @@ def run_trial(task, prepared, person: str | None, seed: int, assist: bool, setti
                      out.expected_force_n, out.sigma_n)  # fmt: skip
         count[0] += 1
         if count[0] % batch == 0:  # one command per state message, applied a period later
-            in_flight.append(out.force_n)
+            in_flight.append(out.force_n if reshape is None else reshape(t, out.force_n, reading.position_m))
             applied[0] = in_flight.popleft()
         return np.array(applied[0])
 

@@ -36,7 +36,7 @@ CORES = [
     # copy of it), which only the router and its tests do.
     "wire.acl",
     # Figures import matplotlib when drawn; the claims are numpy only.
-    "rehab.report",
+    "rehab.report", "rehab.headroom_pattern",
     # The packages themselves: a core is always imported through them.
     "wire", "learner", "simulator", "gateway", "assist", "clinic", "rehab",
 ]  # fmt: skip

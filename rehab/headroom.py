@@ -1,0 +1,142 @@
+"""How much of the work could a cake patient be left, at most, and still cut the cake? (issue 14)
+
+    python -m rehab.headroom [--full] [--person patient-2] [--seeds N] [--wall-mm 7 10] [--evals 400]
+
+The issue asks every patient's share under the band law to exceed the fixed-gain PID's by 0.05.
+Whether a law *can* do that for a given patient is a question about the patient and the task,
+not the law: this searches, on the quick (or full) demo's cake model and seeds, over assistance
+patterns that know what no law knows — the cake's arc and the trial's outcome
+(:class:`rehab.headroom_pattern.ArcPattern`: the fixed law's command rewritten in the arc's
+frame, help along the arc scaled in time, none across it but a wall at ``--wall-mm`` from the
+arc, the vertical help scaled in time) — for the largest patient share (the report's,
+``rehab.report``) of a trial that completes. Each wall is a completion margin: the cake fails a
+knife more than 12 mm off the arc, and the live loop's watchdog trips cost some of it
+(docs/METHOD.md). The search is Powell's method from two starts, bounded in evaluations; what
+it finds is a lower bound on the family's best, and the family's best an upper bound on
+nothing else: it says how much room there is, not that no law could find more.
+
+Same plans and seeds as ``rehab.law_study`` (``--seeds N``: the demo's seed and the N − 1
+after it); one trial is the law study's direct path (4-sample batches one stream period late,
+ending on success). The fixed law's share on the same seed is the baseline, as in the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+from scipy.optimize import minimize
+
+from assist.adaptive_pid import AdaptivePidSettings
+from rehab.headroom_pattern import ArcPattern
+from rehab.law_study import _PATIENT_TRIAL, FULL, QUICK, _entry, fit_model, run_trial
+from wire.tasks import FIXED_GAIN_CONTROLLER
+
+#: Where the pattern's scales are set: along the arc every 0.25 s of the cut (the arc starts at
+#: ~2 s), vertically every 1 s of the trial.
+TANGENTIAL_KNOTS_S = tuple(float(t) for t in np.arange(2.0, 6.001, 0.25))
+VERTICAL_KNOTS_S = tuple(float(t) for t in np.arange(0.0, 6.001, 1.0))
+WALL_STIFFNESS_N_M = 3000.0
+SCALE_MAX = 2.0
+FIXED = replace(AdaptivePidSettings(), adaptive=False)
+
+
+def pattern(task, x, wall_m: float) -> ArcPattern:
+    """The pattern of the search's vector ``x`` (tangential scales, then vertical)."""
+    n = len(TANGENTIAL_KNOTS_S)
+    return ArcPattern(task.arc_center_m, task.arc_radius_m, TANGENTIAL_KNOTS_S, tuple(map(float, x[:n])),
+                      VERTICAL_KNOTS_S, tuple(map(float, x[n:])), wall_m, WALL_STIFFNESS_N_M)  # fmt: skip
+
+
+def trial(task, prepared, profile, person: str, seed: int, reshape=None) -> dict:
+    """One cake trial under the fixed law, its commands rewritten by ``reshape`` (None: as they
+    are): the report's trial entry (share, completion, score, path error)."""
+    rec, perf, _ = run_trial(task, prepared, person, seed, True, FIXED, reshape=reshape)
+    return _entry(rec, perf, profile, person, True, FIXED_GAIN_CONTROLLER, None)
+
+
+def objective(entry: dict, fixed_share: float) -> float:
+    """What the search minimises: minus the share gain of a completed trial; a trial that did
+    not complete scores worse than any that did (1 plus what it lacked of the task's score),
+    so the search is led back toward completing."""
+    gain = entry["patient_share"] - fixed_share
+    return -gain if entry["completed"] else 1.0 + (1.0 - entry["score"]) - gain
+
+
+def search(task, prepared, profile, person: str, seed: int, wall_m: float, evals: int) -> dict:
+    """The largest share gain found over the fixed law on ``seed`` with the wall at ``wall_m``."""
+    fixed = trial(task, prepared, profile, person, seed)
+    best: dict = {"gain": None}
+    tried = [0, 0]
+
+    def f(x):
+        e = trial(task, prepared, profile, person, seed, pattern(task, x, wall_m))
+        tried[0] += 1
+        tried[1] += bool(e["completed"])
+        gain = e["patient_share"] - fixed["patient_share"]
+        if e["completed"] and (best["gain"] is None or gain > best["gain"]):
+            best.update(gain=gain, share=e["patient_share"], completion_s=e["completion_time_s"],
+                        path_error_m=e["path_error_m"], mean_assist_n=e["mean_assist_n"],
+                        tangential_scale=[round(float(v), 2) for v in x[:len(TANGENTIAL_KNOTS_S)]],
+                        vertical_scale=[round(float(v), 2) for v in x[len(TANGENTIAL_KNOTS_S):]])  # fmt: skip
+        return objective(e, fixed["patient_share"])
+
+    n_t, n_z = len(TANGENTIAL_KNOTS_S), len(VERTICAL_KNOTS_S)
+    bounds = [(0.0, SCALE_MAX)] * (n_t + n_z)
+    # Two starts: half the fixed law's help along the arc, then all of it (scales 1).
+    for start in (np.concatenate([np.full(n_t, 0.5), np.ones(n_z)]), np.ones(n_t + n_z)):
+        if tried[0] >= evals:
+            break
+        minimize(f, start, method="Powell", bounds=bounds,
+                 options={"maxfev": max(evals - tried[0], 1), "xtol": 0.02, "ftol": 1e-5})  # fmt: skip
+    return {"person": person, "seed": seed, "wall_m": wall_m, "fixed_share": fixed["patient_share"],
+            "fixed_completed": fixed["completed"], "fixed_path_error_m": fixed["path_error_m"],
+            "evaluations": tried[0], "completed_evaluations": tried[1], **best}  # fmt: skip
+
+
+def headroom(full: bool, person: str, n_seeds: int, walls_m: list[float], evals: int) -> dict:
+    """``search`` over the plan's seeds for ``person`` and each wall."""
+    plan = (FULL if full else QUICK)["cake"]
+    task, prepared, model, profile, _ = fit_model("cake", plan)
+    first = plan[0] * 1000 + 500 + _PATIENT_TRIAL[person]
+    rows = [search(task, prepared, profile, person, seed, wall, evals)
+            for seed in range(first, first + n_seeds) for wall in walls_m]  # fmt: skip
+    return {"plan": "full" if full else "quick", "components": int(model.n_components_), "rows": rows}
+
+
+def _print(result: dict) -> None:
+    print(f"\n== cake ({result['plan']} plan, K={result['components']}): the largest share gain over the fixed "
+          f"law found with the knife held within the wall (tolerance 12 mm)")  # fmt: skip
+    for r in result["rows"]:
+        head = (f"  {r['person']} seed {r['seed']} wall {r['wall_m'] * 1e3:4.1f} mm: fixed share "
+                f"{r['fixed_share']:.3f} (path {r['fixed_path_error_m'] * 1e3:.1f} mm)")  # fmt: skip
+        if r["gain"] is None:
+            print(f"{head}; no pattern completed ({r['evaluations']} tried)")
+            continue
+        print(f"{head}; best {r['share']:.3f} = {r['gain']:+.3f}, completes at {r['completion_s']:.2f} s, "
+              f"path {r['path_error_m'] * 1e3:.1f} mm ({r['completed_evaluations']}/{r['evaluations']} completed)")
+        print(f"    along the arc from 2 s every 0.25 s: {r['tangential_scale']}")
+        print(f"    vertical from 0 s every 1 s:        {r['vertical_scale']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m rehab.headroom", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--full", action="store_true", help="the full demo's plan (25 demonstrations)")
+    parser.add_argument("--person", choices=sorted(_PATIENT_TRIAL), default="patient-2")
+    parser.add_argument("--seeds", type=int, default=1, help="the demo's seed and the N - 1 after it")
+    parser.add_argument("--wall-mm", type=float, nargs="+", default=[7.0, 10.0],
+                        help="distances from the arc the knife is held within (tolerance 12 mm)")
+    parser.add_argument("--evals", type=int, default=400, help="trials per search (each ~0.3 s)")
+    args = parser.parse_args(argv)
+    if args.seeds < 1 or args.evals < 1 or any(not 0.0 <= w < 12.0 for w in args.wall_mm):
+        parser.error("--seeds and --evals must be >= 1, each wall in [0, 12) mm")
+    t0 = time.perf_counter()
+    _print(headroom(args.full, args.person, args.seeds, [w / 1e3 for w in args.wall_mm], args.evals))
+    print(f"  ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
