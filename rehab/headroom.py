@@ -96,29 +96,37 @@ def search(task, prepared, profile, person: str, seed: int, wall_m: float, evals
             "evaluations": tried[0], "completed_evaluations": tried[1], **best}  # fmt: skip
 
 
-def headroom(full: bool, person: str, n_seeds: int, walls_m: list[float], evals: int) -> dict:
-    """``search`` over the plan's seeds for ``person`` and each wall."""
+def headroom(full: bool, person: str, n_seeds: int, walls_m: list[float], evals: int, each=None) -> dict:
+    """``search`` over the plan's seeds for ``person`` and each wall (``each(plan, row)`` called
+    as each row is found: a search takes minutes)."""
     plan = (FULL if full else QUICK)["cake"]
     task, prepared, model, profile, _ = fit_model("cake", plan)
+    name = "full" if full else "quick"
     first = plan[0] * 1000 + 500 + _PATIENT_TRIAL[person]
-    rows = [search(task, prepared, profile, person, seed, wall, evals)
-            for seed in range(first, first + n_seeds) for wall in walls_m]  # fmt: skip
-    return {"plan": "full" if full else "quick", "components": int(model.n_components_), "rows": rows}
+    rows = []
+    for seed in range(first, first + n_seeds):
+        for wall in walls_m:
+            rows.append(search(task, prepared, profile, person, seed, wall, evals))
+            if each is not None:
+                each(name, int(model.n_components_), rows[-1])
+    return {"plan": name, "components": int(model.n_components_), "rows": rows}
 
 
-def _print(result: dict) -> None:
-    print(f"\n== cake ({result['plan']} plan, K={result['components']}): the largest share gain over the fixed "
-          f"law found with the knife held within the wall (tolerance 12 mm)")  # fmt: skip
-    for r in result["rows"]:
-        head = (f"  {r['person']} seed {r['seed']} wall {r['wall_m'] * 1e3:4.1f} mm: fixed share "
-                f"{r['fixed_share']:.3f} (path {r['fixed_path_error_m'] * 1e3:.1f} mm)")  # fmt: skip
-        if r["gain"] is None:
-            print(f"{head}; no pattern completed ({r['evaluations']} tried)")
-            continue
-        print(f"{head}; best {r['share']:.3f} = {r['gain']:+.3f}, completes at {r['completion_s']:.2f} s, "
-              f"path {r['path_error_m'] * 1e3:.1f} mm ({r['completed_evaluations']}/{r['evaluations']} completed)")
-        print(f"    along the arc from 2 s every 0.25 s: {r['tangential_scale']}")
-        print(f"    vertical from 0 s every 1 s:        {r['vertical_scale']}")
+def _print_header(plan: str, components: int) -> None:
+    print(f"\n== cake ({plan} plan, K={components}): the largest share gain over the fixed law found "
+          f"with the knife held within the wall (tolerance 12 mm)", flush=True)  # fmt: skip
+
+
+def _print_row(r: dict) -> None:
+    head = (f"  {r['person']} seed {r['seed']} wall {r['wall_m'] * 1e3:4.1f} mm: fixed share "
+            f"{r['fixed_share']:.3f} (path {r['fixed_path_error_m'] * 1e3:.1f} mm)")  # fmt: skip
+    if r["gain"] is None:
+        print(f"{head}; no pattern completed ({r['evaluations']} tried)", flush=True)
+        return
+    print(f"{head}; best {r['share']:.3f} = {r['gain']:+.3f}, completes at {r['completion_s']:.2f} s, "
+          f"path {r['path_error_m'] * 1e3:.1f} mm ({r['completed_evaluations']}/{r['evaluations']} completed)")
+    print(f"    along the arc from 2 s every 0.25 s: {r['tangential_scale']}")
+    print(f"    vertical from 0 s every 1 s:        {r['vertical_scale']}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -133,7 +141,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.seeds < 1 or args.evals < 1 or any(not 0.0 <= w < 12.0 for w in args.wall_mm):
         parser.error("--seeds and --evals must be >= 1, each wall in [0, 12) mm")
     t0 = time.perf_counter()
-    _print(headroom(args.full, args.person, args.seeds, [w / 1e3 for w in args.wall_mm], args.evals))
+    printed = set()
+
+    def each(plan, components, row):
+        if not printed:
+            printed.add(plan)
+            _print_header(plan, components)
+        _print_row(row)
+
+    headroom(args.full, args.person, args.seeds, [w / 1e3 for w in args.wall_mm], args.evals, each)
     print(f"  ({time.perf_counter() - t0:.0f} s)")
     return 0
 
