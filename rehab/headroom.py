@@ -11,9 +11,10 @@ frame, help along the arc scaled in time, none across it but a wall at ``--wall-
 arc, the vertical help scaled in time) — for the largest patient share (the report's,
 ``rehab.report``) of a trial that completes. Each wall is a completion margin: the cake fails a
 knife more than 12 mm off the arc, and the live loop's watchdog trips cost some of it
-(docs/METHOD.md). The search is Powell's method from two starts, bounded in evaluations; what
-it finds is a lower bound on the family's best, and the family's best an upper bound on
-nothing else: it says how much room there is, not that no law could find more.
+(docs/METHOD.md). The search is Powell's method (bounded, from half the fixed law's help along
+the arc; from all of it if evaluations remain), ``--evals`` trials in all; what it finds is a
+lower bound on the family's best, and the family's best bounds nothing outside the family: it
+says how much room there is for this patient, not that no pattern could find more.
 
 Same plans and seeds as ``rehab.law_study`` (``--seeds N``: the demo's seed and the N − 1
 after it); one trial is the law study's direct path (4-sample batches one stream period late,
