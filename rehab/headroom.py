@@ -1,6 +1,6 @@
 """How much of the work could a cake patient be left, at most, and still cut the cake? (issue 14)
 
-    python -m rehab.headroom [--full] [--person patient-2] [--seeds N] [--wall-mm 7 10] [--evals 400]
+    python -m rehab.headroom [--full] [--person patient-2] [--seeds N] [--wall-mm 7 10] [--evals 400] [--law NAME]
 
 The issue asks every patient's share under the band law to exceed the fixed-gain PID's by 0.05.
 Whether a law *can* do that for a given patient is a question about the patient and the task,
@@ -32,7 +32,7 @@ from scipy.optimize import minimize
 
 from assist.adaptive_pid import AdaptivePidSettings
 from rehab.headroom_pattern import ArcPattern
-from rehab.law_study import _PATIENT_TRIAL, FULL, QUICK, _entry, fit_model, run_trial
+from rehab.law_study import _PATIENT_TRIAL, FULL, LAWS, QUICK, _entry, fit_model, run_trial
 from wire.tasks import FIXED_GAIN_CONTROLLER
 
 #: Where the pattern's scales are set: along the arc every 0.25 s of the cut (the arc starts at
@@ -51,11 +51,17 @@ def pattern(task, x, wall_m: float) -> ArcPattern:
                       VERTICAL_KNOTS_S, tuple(map(float, x[n:])), wall_m, WALL_STIFFNESS_N_M)  # fmt: skip
 
 
-def trial(task, prepared, profile, person: str, seed: int, reshape=None) -> dict:
-    """One cake trial under the fixed law, its commands rewritten by ``reshape`` (None: as they
-    are): the report's trial entry (share, completion, score, path error)."""
-    rec, perf, _ = run_trial(task, prepared, person, seed, True, FIXED, reshape=reshape)
+def trial(task, prepared, profile, person: str, seed: int, reshape=None, settings: AdaptivePidSettings = FIXED) -> dict:
+    """One cake trial under the fixed law (or ``settings``), its commands rewritten by
+    ``reshape`` (None: as they are): the report's trial entry (share, completion, path error)."""
+    rec, perf, _ = run_trial(task, prepared, person, seed, True, settings, reshape=reshape)
     return _entry(rec, perf, profile, person, True, FIXED_GAIN_CONTROLLER, None)
+
+
+def along_the_arc(task, wall_m: float) -> ArcPattern:
+    """A law's own command kept along the arc only, the wall across it: what a law would leave
+    the patient if a channel on the true arc took the help across it off its hands."""
+    return ArcPattern(task.arc_center_m, task.arc_radius_m, (0.0,), (1.0,), (0.0,), (1.0,), wall_m, WALL_STIFFNESS_N_M)
 
 
 def objective(entry: dict, fixed_share: float) -> float:
@@ -66,9 +72,16 @@ def objective(entry: dict, fixed_share: float) -> float:
     return -gain if entry["completed"] else 1.0 + (1.0 - entry["score"]) - gain
 
 
-def search(task, prepared, profile, person: str, seed: int, wall_m: float, evals: int) -> dict:
-    """The largest share gain found over the fixed law on ``seed`` with the wall at ``wall_m``."""
+def search(task, prepared, profile, person: str, seed: int, wall_m: float, evals: int,
+           law: AdaptivePidSettings | None = None) -> dict:  # fmt: skip
+    """The largest share gain found over the fixed law on ``seed`` with the wall at ``wall_m``;
+    with ``law``, also that law's gain kept along the arc with the same wall (``law_along_gain``)."""
     fixed = trial(task, prepared, profile, person, seed)
+    along = None
+    if law is not None:
+        e = trial(task, prepared, profile, person, seed, along_the_arc(task, wall_m), law)
+        along = {"law_along_gain": e["patient_share"] - fixed["patient_share"] if e["completed"] else None,
+                 "law_along_path_error_m": e["path_error_m"]}  # fmt: skip
     best: dict = {"gain": None}
     tried = [0, 0]
 
@@ -94,10 +107,11 @@ def search(task, prepared, profile, person: str, seed: int, wall_m: float, evals
                  options={"maxfev": max(evals - tried[0], 1), "xtol": 0.02, "ftol": 1e-5})  # fmt: skip
     return {"person": person, "seed": seed, "wall_m": wall_m, "fixed_share": fixed["patient_share"],
             "fixed_completed": fixed["completed"], "fixed_path_error_m": fixed["path_error_m"],
-            "evaluations": tried[0], "completed_evaluations": tried[1], **best}  # fmt: skip
+            "evaluations": tried[0], "completed_evaluations": tried[1], **best, **(along or {})}  # fmt: skip
 
 
-def headroom(full: bool, person: str, n_seeds: int, walls_m: list[float], evals: int, each=None) -> dict:
+def headroom(full: bool, person: str, n_seeds: int, walls_m: list[float], evals: int, each=None,
+             law: AdaptivePidSettings | None = None) -> dict:  # fmt: skip
     """``search`` over the plan's seeds for ``person`` and each wall (``each(plan, row)`` called
     as each row is found: a search takes minutes)."""
     plan = (FULL if full else QUICK)["cake"]
@@ -107,7 +121,7 @@ def headroom(full: bool, person: str, n_seeds: int, walls_m: list[float], evals:
     rows = []
     for seed in range(first, first + n_seeds):
         for wall in walls_m:
-            rows.append(search(task, prepared, profile, person, seed, wall, evals))
+            rows.append(search(task, prepared, profile, person, seed, wall, evals, law))
             if each is not None:
                 each(name, int(model.n_components_), rows[-1])
     return {"plan": name, "components": int(model.n_components_), "rows": rows}
@@ -128,6 +142,10 @@ def _print_row(r: dict) -> None:
           f"path {r['path_error_m'] * 1e3:.1f} mm ({r['completed_evaluations']}/{r['evaluations']} completed)")
     print(f"    along the arc from 2 s every 0.25 s: {r['tangential_scale']}")
     print(f"    vertical from 0 s every 1 s:        {r['vertical_scale']}", flush=True)
+    if "law_along_gain" in r:
+        gain = "did not complete" if r["law_along_gain"] is None else f"{r['law_along_gain']:+.3f}"
+        print(f"    the law's command along the arc only, same wall: {gain} "
+              f"(path {r['law_along_path_error_m'] * 1e3:.1f} mm)", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--wall-mm", type=float, nargs="+", default=[7.0, 10.0],
                         help="distances from the arc the knife is held within (tolerance 12 mm)")
     parser.add_argument("--evals", type=int, default=400, help="trials per search (each ~0.3 s)")
+    parser.add_argument("--law", choices=sorted(LAWS), default=None,
+                        help="also this law's command kept along the arc only, with the same wall")
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.evals < 1 or any(not 0.0 <= w < 12.0 for w in args.wall_mm):
         parser.error("--seeds and --evals must be >= 1, each wall in [0, 12) mm")
@@ -150,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
             _print_header(plan, components)
         _print_row(row)
 
-    headroom(args.full, args.person, args.seeds, [w / 1e3 for w in args.wall_mm], args.evals, each)
+    law = None if args.law is None else LAWS[args.law]
+    headroom(args.full, args.person, args.seeds, [w / 1e3 for w in args.wall_mm], args.evals, each, law)
     print(f"  ({time.perf_counter() - t0:.0f} s)")
     return 0
 

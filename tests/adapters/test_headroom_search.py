@@ -50,3 +50,23 @@ def test_the_command_line_refuses_a_wall_outside_the_tolerance():
         headroom.main(["--wall-mm", "12"])
     with pytest.raises(SystemExit):
         headroom.main(["--evals", "0"])
+
+
+def test_a_law_is_also_tried_along_the_arc_only_with_the_same_wall(monkeypatch):
+    from assist.adaptive_pid import TIME_BAND
+
+    seen = []
+
+    def fake_trial(task, prepared, profile, person, seed, reshape=None, settings=headroom.FIXED):
+        seen.append((reshape, settings))
+        along = reshape is not None and settings is TIME_BAND
+        return {"patient_share": 0.90 if along else 0.85, "completed": reshape is None or along, "score": 1.0,
+                "completion_time_s": 5.0, "path_error_m": 0.0075, "mean_assist_n": 1.0}
+
+    monkeypatch.setattr(headroom, "trial", fake_trial)
+    out = headroom.search(_Task(), None, None, "patient-2", 2503, 0.007, evals=5, law=TIME_BAND)
+    reshape, settings = seen[1]
+    assert settings is TIME_BAND and reshape.wall_m == 0.007
+    assert reshape.tangential_scale == (1.0,) and reshape.vertical_scale == (1.0,)  # the law's own, along the arc
+    assert out["law_along_gain"] == pytest.approx(0.05) and out["law_along_path_error_m"] == 0.0075
+    assert out["gain"] is None  # no pattern of the search completed in this stand-in
