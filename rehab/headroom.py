@@ -33,7 +33,7 @@ from scipy.optimize import minimize
 from assist.adaptive_pid import AdaptivePidSettings
 from rehab.headroom_pattern import ArcPattern
 from rehab.law_study import _PATIENT_TRIAL, FULL, LAWS, QUICK, _entry, fit_model, run_trial
-from wire.tasks import FIXED_GAIN_CONTROLLER
+from wire.tasks import DEFAULT_CONTROLLER, FIXED_GAIN_CONTROLLER
 
 #: Where the pattern's scales are set: along the arc every 0.25 s of the cut (the arc starts at
 #: ~2 s), vertically every 1 s of the trial.
@@ -55,7 +55,8 @@ def trial(task, prepared, profile, person: str, seed: int, reshape=None, setting
     """One cake trial under the fixed law (or ``settings``), its commands rewritten by
     ``reshape`` (None: as they are): the report's trial entry (share, completion, path error)."""
     rec, perf, _ = run_trial(task, prepared, person, seed, True, settings, reshape=reshape)
-    return _entry(rec, perf, profile, person, True, FIXED_GAIN_CONTROLLER, None)
+    controller = DEFAULT_CONTROLLER if settings.adaptive else FIXED_GAIN_CONTROLLER
+    return _entry(rec, perf, profile, person, True, controller, None)
 
 
 def along_the_arc(task, wall_m: float) -> ArcPattern:
