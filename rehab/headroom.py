@@ -113,8 +113,8 @@ def search(task, prepared, profile, person: str, seed: int, wall_m: float, evals
 
 def headroom(full: bool, person: str, n_seeds: int, walls_m: list[float], evals: int, each=None,
              law: AdaptivePidSettings | None = None) -> dict:  # fmt: skip
-    """``search`` over the plan's seeds for ``person`` and each wall (``each(plan, row)`` called
-    as each row is found: a search takes minutes)."""
+    """``search`` over the plan's seeds for ``person`` and each wall (``each(plan, K, i, row)``
+    called as row i is found: a search takes minutes)."""
     plan = (FULL if full else QUICK)["cake"]
     task, prepared, model, profile, _ = fit_model("cake", plan)
     name = "full" if full else "quick"
@@ -124,7 +124,7 @@ def headroom(full: bool, person: str, n_seeds: int, walls_m: list[float], evals:
         for wall in walls_m:
             rows.append(search(task, prepared, profile, person, seed, wall, evals, law))
             if each is not None:
-                each(name, int(model.n_components_), rows[-1])
+                each(name, int(model.n_components_), len(rows) - 1, rows[-1])
     return {"plan": name, "components": int(model.n_components_), "rows": rows}
 
 
@@ -156,18 +156,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=1, help="the demo's seed and the N - 1 after it")
     parser.add_argument("--wall-mm", type=float, nargs="+", default=[7.0, 10.0],
                         help="distances from the arc the knife is held within (tolerance 12 mm)")
-    parser.add_argument("--evals", type=int, default=400, help="trials per search (each ~0.3 s)")
+    parser.add_argument("--evals", type=int, default=400, help="trials per search (each ~0.5 s)")
     parser.add_argument("--law", choices=sorted(LAWS), default=None,
                         help="also this law's command kept along the arc only, with the same wall")
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.evals < 1 or any(not 0.0 <= w < 12.0 for w in args.wall_mm):
         parser.error("--seeds and --evals must be >= 1, each wall in [0, 12) mm")
     t0 = time.perf_counter()
-    printed = set()
-
-    def each(plan, components, row):
-        if not printed:
-            printed.add(plan)
+    def each(plan, components, i, row):
+        if i == 0:
             _print_header(plan, components)
         _print_row(row)
 
